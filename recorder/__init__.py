@@ -1,0 +1,1 @@
+"""Records sessions to MCAP; inspects, repairs, replays and converts them to LeRobotDataset."""

@@ -1,0 +1,1 @@
+"""The online services (teleop, policy server, supervisor) and their shared Zenoh fabric."""

@@ -1,0 +1,47 @@
+"""Command-line flags every process shares: Zenoh endpoints, mode and robot id."""
+
+from __future__ import annotations
+
+import logging
+from typing import Annotated
+
+import typer
+
+ConnectOpt = Annotated[
+    list[str] | None,
+    typer.Option("--connect", "-e", help="Zenoh endpoint to connect to (repeatable)."),
+]
+ListenOpt = Annotated[
+    list[str] | None,
+    typer.Option("--listen", "-l", help="Zenoh endpoint to listen on (repeatable)."),
+]
+ModeOpt = Annotated[
+    str | None, typer.Option("--mode", help="Zenoh mode: peer (default), client or router.")
+]
+RobotIdOpt = Annotated[str | None, typer.Option("--robot-id", help="Robot id (default ghost-01).")]
+ConfigOpt = Annotated[
+    str | None, typer.Option("--config", help="Settings file (TOML or JSON) for this process.")
+]
+LogLevelOpt = Annotated[str, typer.Option("--log-level", help="debug, info, warning, error.")]
+
+
+def zenoh_overrides(
+    connect: list[str] | None, listen: list[str] | None, mode: str | None
+) -> dict[str, object]:
+    """Flags that were given, as a nested settings override (flags beat env and files)."""
+    out: dict[str, object] = {}
+    if connect:
+        out["connect"] = connect
+    if listen:
+        out["listen"] = listen
+    if mode:
+        out["mode"] = mode
+    return {"zenoh": out} if out else {}
+
+
+def setup_logging(level: str = "info") -> None:
+    """Structured-enough logs: time, level, logger, message on stderr."""
+    logging.basicConfig(
+        level=getattr(logging, level.upper(), logging.INFO),
+        format="%(asctime)s %(levelname)s %(name)s %(message)s",
+    )

@@ -1,0 +1,1 @@
+"""Runs FTACT/ACT checkpoints against live observations and streams joint commands."""

@@ -1,0 +1,1 @@
+"""VR teleop bridge: controller pose and buttons -> IK -> joint commands."""

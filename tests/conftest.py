@@ -1,0 +1,76 @@
+"""Shared fixtures: a real Zenoh router process on a free loopback port."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def spawn(*args: str, ready: str | None = None, timeout: float = 30.0) -> subprocess.Popen[str]:
+    """Start `python ARGS` from the repo root; wait for a line containing `ready`."""
+    proc = subprocess.Popen(
+        [sys.executable, *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=None,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    if ready is not None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            line = proc.stdout.readline()  # type: ignore[union-attr]
+            if not line and proc.poll() is not None:
+                raise RuntimeError(f"{args} exited with {proc.returncode} before '{ready}'")
+            if ready in line:
+                break
+        else:
+            proc.kill()
+            raise TimeoutError(f"{args} not ready in {timeout} s")
+    return proc
+
+
+def stop(proc: subprocess.Popen[str], timeout: float = 10.0) -> int | None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+@pytest.fixture
+def router() -> Iterator[str]:
+    """A real `python -m deploy router` on a free port; yields its endpoint."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = spawn("-m", "deploy", "router", "--listen", endpoint, ready="ready")
+    yield endpoint
+    stop(proc)
+
+
+@pytest.fixture
+def session(router):
+    from services.fabric import ZenohSettings, open_session
+
+    s = open_session(ZenohSettings(connect=[router]))
+    yield s
+    s.close()

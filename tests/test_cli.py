@@ -1,0 +1,70 @@
+"""Every entry point answers --help; settings precedence; set-up is idempotent."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from deploy.settings import DeploySettings
+from tests.conftest import ROOT
+
+ENTRY_POINTS = [
+    "sim_robot",
+    "recorder",
+    "trainer",
+    "services.policy_server",
+    "services.supervisor",
+    "services.teleop",
+    "deploy",
+]
+
+
+@pytest.mark.parametrize("module", ENTRY_POINTS)
+def test_help(module):
+    out = subprocess.run(
+        [sys.executable, "-m", module, "--help"], cwd=ROOT, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    assert "Usage" in out.stdout
+
+
+def test_settings_precedence(tmp_path, monkeypatch):
+    cfg = tmp_path / "deploy.toml"
+    cfg.write_text(
+        'robot_id = "from-file"\nport = 9001\n[zenoh]\nconnect = ["tcp/10.0.0.1:7447"]\n'
+    )
+    s = DeploySettings.load(cfg)
+    assert (s.robot_id, s.port, s.zenoh.connect) == ("from-file", 9001, ["tcp/10.0.0.1:7447"])
+    monkeypatch.setenv("PNR_DEPLOY_PORT", "9002")
+    monkeypatch.setenv("PNR_DEPLOY_ZENOH__MODE", "client")
+    s = DeploySettings.load(cfg)
+    assert (s.robot_id, s.port, s.zenoh.mode) == ("from-file", 9002, "client")
+    s = DeploySettings.load(cfg, port=9003, zenoh={"connect": ["tcp/127.0.0.1:1"]})
+    assert s.port == 9003 and s.zenoh.connect == ["tcp/127.0.0.1:1"] and s.zenoh.mode == "client"
+    with pytest.raises(ValueError):
+        DeploySettings.load(None, robot_id="bad/id")
+    with pytest.raises(FileNotFoundError):
+        DeploySettings.load(tmp_path / "nope.toml")
+
+
+def test_setup_twice_installs_nothing():
+    out = subprocess.run([str(ROOT / "pnr"), "setup"], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "installing" not in out.stderr and "bootstrapping" not in out.stderr
+    assert "environment ready" in out.stderr
+
+
+def test_demo_skeleton_runs(tmp_path):
+    from tests.conftest import free_port
+
+    out = subprocess.run(
+        [sys.executable, "-m", "deploy", "demo", "--endpoint", f"tcp/127.0.0.1:{free_port()}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "200 JointState" in out.stdout
