@@ -1,19 +1,67 @@
-"""`python -m sim_robot`: the MuJoCo stand-in for the Ghost robot: same keys, rates and units as
-the hardware.
+"""`python -m sim_robot`: the MuJoCo stand-in for the Ghost robot (same keys, rates, units)."""
 
-Not built yet (issue 3): every command answers --help and exits 2.
-"""
+from __future__ import annotations
+
+import signal
+from typing import Annotated
 
 import typer
 
-app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
+from services.fabric.cli import (
+    ConfigOpt,
+    ConnectOpt,
+    ListenOpt,
+    ModeOpt,
+    RobotIdOpt,
+    setup_logging,
+    zenoh_overrides,
+)
+
+app = typer.Typer(help=__doc__, add_completion=False)
 
 
-@app.command("run")
-def run_cmd() -> None:
-    """Not built yet (issue 3)."""
-    typer.echo("sim_robot run: not built yet (issue 3)", err=True)
-    raise typer.Exit(2)
+@app.callback(invoke_without_command=True)
+def main(
+    robot_id: RobotIdOpt = None,
+    clock: Annotated[
+        str | None, typer.Option(help="realtime (wall clock) or lockstep (sim time).")
+    ] = None,
+    scenario: Annotated[int | None, typer.Option(help="Scenario seed loaded at start.")] = None,
+    split: Annotated[str | None, typer.Option(help="trained or untrained.")] = None,
+    cameras: Annotated[
+        bool | None, typer.Option("--cameras/--no-cameras", help="Render and publish cameras.")
+    ] = None,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    mode: ModeOpt = None,
+    config: ConfigOpt = None,
+    log_level: Annotated[str | None, typer.Option(help="debug, info, warning, error.")] = None,
+) -> None:
+    """Run the simulated robot until SIGINT/SIGTERM."""
+    from sim_robot.node import RobotNode
+    from sim_robot.settings import SimRobotSettings
+
+    overrides = {
+        k: v
+        for k, v in {
+            "robot_id": robot_id,
+            "clock": clock,
+            "scenario_seed": scenario,
+            "split": split,
+            "cameras": cameras,
+            "log_level": log_level,
+        }.items()
+        if v is not None
+    }
+    settings = SimRobotSettings.load(config, **overrides, **zenoh_overrides(connect, listen, mode))
+    setup_logging(settings.log_level)
+    node = RobotNode(settings)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: node.stop_event.set())
+    try:
+        node.run()
+    finally:
+        node.close()
 
 
 if __name__ == "__main__":

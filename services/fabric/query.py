@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
@@ -71,15 +72,29 @@ def query(
     reply_model: type[Rep],
     timeout: float = 2.0,
 ) -> Rep:
-    """Send one request and return the first valid reply, or raise QueryError."""
-    replies = session.get(key, payload=encode(request), encoding=JSON, timeout=timeout)
+    """Send one request and return the first valid reply, or raise QueryError.
+
+    A get that finds no queryable returns at once (for instance just after this
+    session opened, before the router told it about the replier), so an empty
+    answer is retried until `timeout`.
+    """
+    payload = encode(request)
+    deadline = time.monotonic() + timeout
     errors: list[str] = []
-    for reply in replies:
-        if reply.ok is not None:
-            try:
-                return decode(reply_model, reply.ok.payload.to_bytes())
-            except DecodeError as err:
-                errors.append(str(err))
-        elif reply.err is not None:
-            errors.append(reply.err.payload.to_string())
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            break
+        replies = session.get(key, payload=payload, encoding=JSON, timeout=remaining)
+        for reply in replies:
+            if reply.ok is not None:
+                try:
+                    return decode(reply_model, reply.ok.payload.to_bytes())
+                except DecodeError as err:
+                    errors.append(str(err))
+            elif reply.err is not None:
+                errors.append(reply.err.payload.to_string())
+        if errors:
+            break
+        time.sleep(0.05)
     raise QueryError(f"{key}: " + ("; ".join(errors) if errors else f"no reply in {timeout} s"))

@@ -1,0 +1,128 @@
+"""Ground-truth stage judge for evaluation (uses sim truth, which policies never see).
+
+Pick:  the lying bottle is lifted clear of the table, held by both fingers.
+Press: after Pick, the held bottle touched the table (the edge press) and its axis
+       came within 15 deg of vertical while still held.
+Place: after Press, the bottle stands on the table within 10 deg of vertical, no
+       finger touches it, the gripper is clear, and it stays so for 2 s.
+Any other bottle knocked over (tilt > 30 deg), or the target falling off the
+table, fails the trial at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from schemas import SimTruth, Stage
+from sim_robot.model.bottles import KINDS
+from sim_robot.model.world import TABLE_Z
+
+HOLD_N = 1.0  # a finger contact counts above this normal force
+LIFT_M = 0.02
+PRESS_TILT = 15.0
+PLACE_TILT = 10.0
+STAND_S = 2.0
+KNOCKED_TILT = 30.0
+CLEAR_M = 0.06
+
+
+@dataclass
+class JudgeResult:
+    stages: dict[str, float | None] = field(
+        default_factory=lambda: {s.value: None for s in Stage}
+    )  # stage -> time (s) it was achieved
+    failure: str | None = None
+    last_t: float = 0.0
+
+    @property
+    def reached(self) -> list[str]:
+        return [s for s, t in self.stages.items() if t is not None]
+
+    @property
+    def success(self) -> bool:
+        return self.failure is None and self.stages[Stage.PLACE.value] is not None
+
+    def as_dict(self) -> dict:
+        return {"stages": dict(self.stages), "failure": self.failure, "success": self.success}
+
+
+class StageJudge:
+    def __init__(self, target: str = "bottle_0"):
+        self.target = target
+        self.result = JudgeResult()
+        self._t0: int | None = None
+        self._touched_table_while_held = False
+        self._standing_since: float | None = None
+
+    def _contact(self, truth: SimTruth, a: str, b: str) -> float:
+        key = tuple(sorted((a, b)))
+        return sum(c.normal_force for c in truth.contacts if (c.a, c.b) == key)
+
+    def update(self, truth: SimTruth) -> JudgeResult:
+        r = self.result
+        if self._t0 is None:
+            self._t0 = truth.stamp_ns
+        t = (truth.stamp_ns - self._t0) / 1e9
+        r.last_t = t
+        if r.failure or r.success:
+            return r
+        objs = {o.name: o for o in truth.objects}
+        target = objs.get(self.target)
+        if target is None:
+            r.failure = f"{self.target} missing from truth"
+            return r
+        for name, o in objs.items():
+            if name != self.target and o.tilt_deg > KNOCKED_TILT:
+                r.failure = f"{name} knocked over ({o.tilt_deg:.0f} deg)"
+                return r
+        if target.position[2] < TABLE_Z - 0.3:
+            r.failure = f"{self.target} fell off the table"
+            return r
+
+        held = (
+            self._contact(truth, self.target, "finger_left") > HOLD_N
+            and self._contact(truth, self.target, "finger_right") > HOLD_N
+        )
+        fingers = self._contact(truth, self.target, "finger_left") + self._contact(
+            truth, self.target, "finger_right"
+        )
+        on_table = self._contact(truth, self.target, "table") > 0.0
+        tilt = target.tilt_deg
+        stages = r.stages
+
+        if stages["pick"] is None:
+            if held and not on_table and _bottom_above_table(target) > LIFT_M:
+                stages["pick"] = t
+            return r
+        if stages["press"] is None:
+            if held and on_table:
+                self._touched_table_while_held = True
+            if held and self._touched_table_while_held and tilt <= PRESS_TILT:
+                stages["press"] = t
+            return r
+        gripper = np.asarray(truth.gripper_position or [np.inf] * 3)
+        clear = float(np.linalg.norm(gripper[:2] - np.asarray(target.position[:2]))) > CLEAR_M or (
+            gripper[2] - _top_z(target) > CLEAR_M
+        )
+        standing = on_table and tilt <= PLACE_TILT and fingers == 0.0 and clear
+        if standing:
+            if self._standing_since is None:
+                self._standing_since = t
+            if t - self._standing_since >= STAND_S:
+                stages["place"] = self._standing_since
+        else:
+            self._standing_since = None
+        return r
+
+
+def _bottom_above_table(o) -> float:
+    kind = KINDS[o.kind]
+    tilt = np.radians(min(o.tilt_deg, 180 - o.tilt_deg))
+    return o.position[2] - (kind.height / 2 * np.cos(tilt) + kind.radius * np.sin(tilt)) - TABLE_Z
+
+
+def _top_z(o) -> float:
+    kind = KINDS[o.kind]
+    return o.position[2] + kind.height / 2 + kind.neck_height

@@ -1,0 +1,73 @@
+"""Differential IK for the Ghost tool frame (mink on the robot-only model).
+
+Used by the teleop bridge (VR controller pose -> joint targets) and by scripts and
+tests that need joint targets for a tool pose. Joint limits are respected; the
+result is one joint-space configuration, not a trajectory.
+"""
+
+from __future__ import annotations
+
+import mink
+import mujoco
+import numpy as np
+
+from sim_robot.model import robot
+from sim_robot.model.world import scene_xml
+
+ARM = slice(0, 8)  # rail + 7 arm joints; the fingers are not IK's business
+
+
+def down_rotation(yaw: float) -> np.ndarray:
+    """Tool frame pointing down (tool z = world -z), closing axis (tool y) at `yaw`."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    # columns: tool x, y, z in world
+    return np.array([[-c, -s, 0.0], [-s, c, 0.0], [0.0, 0.0, -1.0]])
+
+
+class ToolIK:
+    def __init__(self) -> None:
+        self.model = mujoco.MjModel.from_xml_string(scene_xml([]))
+        self.config = mink.Configuration(self.model)
+        self.task = mink.FrameTask(
+            robot.TOOL_SITE, "site", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-3
+        )
+        self.posture = mink.PostureTask(self.model, cost=1e-3)
+        self.limits = [mink.ConfigurationLimit(self.model)]
+
+    def tool_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tool position and rotation matrix for joint vector q (10,)."""
+        self.config.update(self._full(q))
+        t = self.config.get_transform_frame_to_world(robot.TOOL_SITE, "site")
+        return t.translation(), t.rotation().as_matrix()
+
+    def solve(
+        self,
+        q: np.ndarray,
+        position: np.ndarray,
+        rotation: np.ndarray,
+        iterations: int = 60,
+        dt: float = 0.05,
+        tol: float = 1e-4,
+    ) -> np.ndarray:
+        """Joint vector (10,) reaching the tool pose from q; fingers unchanged."""
+        self.config.update(self._full(q))
+        self.posture.set_target(self._full(robot.HOME))
+        target = mink.SE3.from_rotation_and_translation(
+            mink.SO3.from_matrix(np.asarray(rotation)), np.asarray(position)
+        )
+        self.task.set_target(target)
+        for _ in range(iterations):
+            vel = mink.solve_ik(
+                self.config, [self.task, self.posture], dt, "daqp", 1e-3, limits=self.limits
+            )
+            self.config.integrate_inplace(vel, dt)
+            if np.linalg.norm(self.task.compute_error(self.config)) < tol:
+                break
+        out = np.array(q, dtype=float).copy()
+        out[ARM] = self.config.q[ARM]
+        return out
+
+    def _full(self, q: np.ndarray) -> np.ndarray:
+        full = self.model.qpos0.copy()
+        full[: len(q)] = q
+        return full

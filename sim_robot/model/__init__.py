@@ -1,0 +1,1 @@
+"""MJCF of the Ghost robot, the table and the bottles, composed per scenario."""

@@ -1,0 +1,406 @@
+"""The robot process: GhostSim behind the contract's Zenoh keys, rates and units.
+
+Publishes joints 50 Hz, wrench 40 Hz, gripper camera 30 Hz, head panorama 10 Hz,
+status 1 Hz and on change, sim truth 10 Hz. Moves only on the control owner's
+JointCommands, through the safety gate; holds position when the owner is silent
+for longer than the watchdog. Two clocks: realtime (wall clock, stamps are wall
+time) and lockstep (a tick advances when the owner has answered it).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas import (
+    JOINT_NAMES,
+    ClockMode,
+    CommandSource,
+    ControlAction,
+    ControlReply,
+    ControlRequest,
+    JointCommand,
+    JointState,
+    RobotMode,
+    RobotStatus,
+    SimResetReply,
+    SimResetRequest,
+    SimTruth,
+    Wrench,
+    keys,
+)
+from services.fabric import (
+    TypedPublisher,
+    TypedQueryable,
+    TypedSubscriber,
+    declare_alive,
+    open_session,
+)
+from sim_robot.physics import SUBSTEPS, TICK_S, TIMESTEP, GhostSim
+from sim_robot.render import CameraWorker
+from sim_robot.safety import CommandGate, rate_limit
+from sim_robot.scenario import generate
+from sim_robot.settings import SimRobotSettings
+from sim_robot.truth import truth_of
+
+log = logging.getLogger(__name__)
+
+NS = 1_000_000_000
+RATES_HZ = {"wrench": 40.0, "gripper": 30.0, "head": 10.0, "truth": 10.0}
+
+
+@dataclass
+class Owner:
+    client_id: str
+    source: CommandSource | None
+
+
+class Schedule:
+    """Sample times of a stream in sim nanoseconds: the first substep at or after each due."""
+
+    def __init__(self, hz: float):
+        self.period_ns = int(round(NS / hz))
+        self.next_ns = 0
+
+    def due(self, t_ns: int) -> bool:
+        if t_ns >= self.next_ns:
+            self.next_ns += self.period_ns
+            return True
+        return False
+
+
+class RobotNode:
+    def __init__(self, settings: SimRobotSettings):
+        self.s = settings
+        self.rid = settings.robot_id
+        self.lockstep = settings.clock == ClockMode.LOCKSTEP
+        self.sim = GhostSim(generate(settings.scenario_seed, settings.split))
+        self.gate = CommandGate(settings.max_jump_rad, settings.max_jump_m)
+        self.stop_event = threading.Event()
+        self._lock = threading.Lock()
+        self._cmd_ready = threading.Condition(self._lock)
+        self.owner: Owner | None = None
+        self.latest_cmd: JointCommand | None = None  # latest accepted, from the owner
+        self.latest_cmd_t_ns = -1  # sim time it was received (realtime watchdog)
+        self.t0 = time.monotonic()
+        self.rejected = 0
+        self.last_reject: str | None = None
+        self.faults: list[str] = []
+        self.mode = RobotMode.IDLE
+        self.tick = 0
+        self.late_ticks = 0
+        self.hold_target: np.ndarray | None = None
+        self._seen_decode_rejects = 0
+        self._lateness: list[float] = []
+        self._late_p99_ms: float | None = None
+        self._status_dirty = True
+        self._reset_requests: list[tuple[SimResetRequest, threading.Event, list]] = []
+
+        self.session = open_session(settings.zenoh)
+        z = self.session
+        rid = self.rid
+        self.pub_joints = TypedPublisher(z, keys.joints(rid), JointState, express=True)
+        self.pub_wrench = TypedPublisher(z, keys.wrench(rid), Wrench, express=True)
+        self.pub_status = TypedPublisher(z, keys.status(rid), RobotStatus)
+        self.pub_truth = TypedPublisher(z, keys.sim_truth(rid), SimTruth)
+        self.sub_cmd = TypedSubscriber(z, keys.cmd_joints(rid), JointCommand, self._on_command)
+        self.q_control = TypedQueryable(z, keys.control(rid), ControlRequest, self._on_control)
+        self.q_reset = TypedQueryable(z, keys.sim_reset(rid), SimResetRequest, self._on_reset)
+        self.cameras: dict[str, CameraWorker] = {}
+        if settings.cameras:
+            zcfg = settings.zenoh.model_dump(mode="json")
+            zcfg["mode"] = "client" if settings.zenoh.mode == "client" else "peer"
+            for stream, key in (
+                ("gripper", keys.camera_gripper(rid)),
+                ("head", keys.camera_head(rid)),
+            ):
+                self.cameras[stream] = CameraWorker(
+                    stream, self.sim.xml, zcfg, key, settings.jpeg_quality
+                )
+        self.token = declare_alive(z, "sim_robot", rid)
+        self._new_schedules()
+
+    # ------------------------------------------------------------------ Zenoh handlers
+    def _reject(self, reason: str) -> None:
+        with self._lock:
+            self.rejected += 1
+            self.last_reject = reason
+            self._status_dirty = True
+        if self.rejected <= 20 or self.rejected % 500 == 0:
+            log.warning("command rejected (%d): %s", self.rejected, reason)
+
+    def _on_command(self, cmd: JointCommand, _key: str) -> None:
+        with self._lock:
+            owner = self.owner
+        if owner is None or cmd.sender != owner.client_id:
+            self._reject(f"not the control owner: {cmd.sender}")
+            return
+        with self._cmd_ready:
+            self.latest_cmd = cmd
+            # receipt time on the sim clock (realtime: sim time runs with the wall clock)
+            self.latest_cmd_t_ns = int((time.monotonic() - self.t0) * NS)
+            self._cmd_ready.notify_all()
+
+    def _on_control(self, req: ControlRequest) -> ControlReply:
+        with self._lock:
+            if req.action == ControlAction.CLAIM:
+                if not req.client_id:
+                    return ControlReply(ok=False, reason="claim needs client_id")
+                self.owner = Owner(req.client_id, req.source)
+                self.latest_cmd = None
+                self.hold_target = None
+                self._status_dirty = True
+                log.info("control claimed by %s (%s)", req.client_id, req.source)
+            elif req.action == ControlAction.RELEASE:
+                if self.owner is None:
+                    return ControlReply(ok=True, reason="no owner")
+                if req.client_id not in (None, self.owner.client_id):
+                    return ControlReply(
+                        ok=False,
+                        owner=self.owner.client_id,
+                        source=self.owner.source,
+                        reason=f"{req.client_id} does not own the robot",
+                    )
+                log.info("control released by %s", self.owner.client_id)
+                self.owner = None
+                self.latest_cmd = None
+                self._status_dirty = True
+                return ControlReply(ok=True)
+            o = self.owner
+            return ControlReply(
+                ok=True, owner=o.client_id if o else None, source=o.source if o else None
+            )
+
+    def _on_reset(self, req: SimResetRequest) -> SimResetReply:
+        done = threading.Event()
+        result: list = []
+        with self._lock:
+            self._reset_requests.append((req, done, result))
+        if not done.wait(30.0):
+            return SimResetReply(ok=False, seed=req.seed, reason="reset timed out")
+        return result[0]
+
+    # ------------------------------------------------------------------ helpers
+    def _new_schedules(self) -> None:
+        self.sched = {name: Schedule(hz) for name, hz in RATES_HZ.items()}
+        self.next_status_ns = 0
+
+    def stamp(self, sim_ns: int) -> int:
+        return sim_ns if self.lockstep else self.epoch_ns + sim_ns
+
+    def _apply_resets(self) -> None:
+        with self._lock:
+            pending, self._reset_requests = self._reset_requests, []
+        for req, done, result in pending:
+            try:
+                scenario = generate(req.seed, req.split, req.kinds)
+                self.sim.load(scenario)
+                for cam in self.cameras.values():
+                    cam.load(self.sim.xml)
+                with self._lock:
+                    self.owner = None
+                    self.latest_cmd = None
+                    self.hold_target = None
+                    self.faults.clear()
+                    self.tick = 0
+                    self._status_dirty = True
+                self._new_schedules()
+                self.t0 = time.monotonic()
+                self.epoch_ns = time.time_ns()
+                result.append(SimResetReply(ok=True, seed=req.seed, scenario=scenario.summary()))
+                log.info("scenario %d (%s) loaded", req.seed, req.split)
+            except Exception as err:  # bad kinds etc.: reply, keep serving
+                result.append(SimResetReply(ok=False, seed=req.seed, reason=str(err)))
+            done.set()
+
+    def _fault(self, text: str) -> None:
+        with self._lock:
+            if text not in self.faults:
+                self.faults = (self.faults + [text])[-5:]
+                self._status_dirty = True
+
+    # ------------------------------------------------------------------ control
+    def _command_for_tick(self) -> None:
+        """Choose this tick's joint targets: owner's command, or hold."""
+        measured = self.sim.joint_state()[0]
+        t_ns = self.sim.time_ns
+        with self._lock:
+            cmd, owner = self.latest_cmd, self.owner
+        fresh = False
+        if owner is not None and cmd is not None:
+            if self.lockstep:
+                fresh = cmd.tick == self.tick
+            else:  # valid for this tick only if still younger than the watchdog at its end
+                age_at_end = t_ns + int(TICK_S * NS) - self.latest_cmd_t_ns
+                fresh = age_at_end <= int(self.s.watchdog_s * NS)
+        if fresh and cmd is not None:
+            verdict = self.gate.check(cmd.position, measured)
+            if not verdict.accepted:
+                self._reject(verdict.reason or "invalid")
+                fresh = False
+            else:
+                if verdict.clamped:
+                    self._fault("clamped to joint limits")
+                goal = verdict.target
+                self.sim.set_targets(rate_limit(self.sim.targets, goal, TICK_S))
+                self.hold_target = None
+                self._set_mode(RobotMode.COMMANDED)
+                return
+        # hold: the position when the hold began
+        if self.hold_target is None:
+            self.hold_target = measured.copy()
+            self.sim.set_targets(self.hold_target)
+        self._set_mode(RobotMode.IDLE if owner is None else RobotMode.HOLDING)
+
+    def _set_mode(self, mode: RobotMode) -> None:
+        if mode != self.mode:
+            self.mode = mode
+            self._status_dirty = True
+
+    def _wait_lockstep_answer(self) -> None:
+        with self._cmd_ready:
+            if self.owner is None:
+                return
+            end = time.monotonic() + self.s.lockstep_timeout_s
+            while not (self.latest_cmd is not None and self.latest_cmd.tick == self.tick):
+                remaining = end - time.monotonic()
+                if remaining <= 0 or self.stop_event.is_set():
+                    self.late_ticks += 1
+                    break
+                self._cmd_ready.wait(remaining)
+
+    # ------------------------------------------------------------------ publishing
+    def _joint_msg(self) -> JointState:
+        pos, vel, eff = self.sim.joint_state()
+        return JointState(
+            stamp_ns=self.stamp(self.sim.time_ns),
+            name=list(JOINT_NAMES),
+            position=pos.tolist(),
+            velocity=vel.tolist(),
+            effort=eff.tolist(),
+            tick=self.tick,
+        )
+
+    def _truth_msg(self) -> SimTruth:
+        return truth_of(self.sim, self.stamp(self.sim.time_ns), self.tick)
+
+    def _status_msg(self) -> RobotStatus:
+        with self._lock:
+            o = self.owner
+            return RobotStatus(
+                stamp_ns=self.stamp(self.sim.time_ns),
+                robot_id=self.rid,
+                mode=self.mode,
+                clock=self.s.clock,
+                owner=o.client_id if o else None,
+                owner_source=o.source if o else None,
+                faults=list(self.faults),
+                rejected_commands=self.rejected + self.sub_cmd.stats.rejected,
+                last_reject_reason=self.last_reject or self.sub_cmd.stats.last_error,
+                sim_time_ns=self.sim.time_ns,
+                tick=self.tick,
+                scenario_seed=self.sim.scenario.seed,
+                loop_late_p99_ms=self._late_p99_ms,
+            )
+
+    def _maybe_status(self) -> None:
+        t = self.sim.time_ns
+        n_rej = self.sub_cmd.stats.rejected
+        if n_rej != self._seen_decode_rejects:
+            self._seen_decode_rejects = n_rej
+            self._status_dirty = True
+        if self._status_dirty or t >= self.next_status_ns:
+            self._status_dirty = False
+            if t >= self.next_status_ns:
+                self.next_status_ns = t + int(self.s.status_period_s * NS)
+                if self._lateness:
+                    self._late_p99_ms = float(np.percentile(self._lateness, 99)) * 1e3
+                    self._lateness.clear()
+            self.pub_status.put(self._status_msg())
+
+    # ------------------------------------------------------------------ main loop
+    def run(self) -> None:
+        self.t0 = time.monotonic()
+        self.epoch_ns = time.time_ns()
+        log.info(
+            "sim robot %s up (%s clock, scenario %d)",
+            self.rid,
+            self.s.clock,
+            self.sim.scenario.seed,
+        )
+        print(f"sim_robot {self.rid} ready", flush=True)
+        while not self.stop_event.is_set():
+            self._apply_resets()
+            self._tick_once()
+
+    def _tick_once(self) -> None:
+        sim = self.sim
+        if self.lockstep:
+            for cam in self.cameras.values():
+                cam.wait()  # every image up to now is out before the tick opens
+            if self.owner is None:
+                time.sleep(TICK_S)  # nobody to answer: idle at real-time pace
+        self._sleep_until(sim.time_ns)
+        if not self.lockstep:
+            self._lateness.append(time.monotonic() - (self.t0 + sim.time_ns / NS))
+        self.pub_joints.put(self._joint_msg())
+        if self.lockstep:
+            self._wait_lockstep_answer()
+        self._command_for_tick()
+        self._maybe_status()
+        samples: list[tuple[int, object]] = []
+        for _ in range(SUBSTEPS):
+            sim.substep()
+            t = sim.time_ns
+            if self.sched["wrench"].due(t):
+                f, tq = sim.wrench()
+                samples.append(
+                    (t, Wrench(stamp_ns=self.stamp(t), force=f.tolist(), torque=tq.tolist()))
+                )
+            if self.sched["truth"].due(t):
+                samples.append((t, self._truth_msg()))
+            for stream, cam in self.cameras.items():
+                if self.sched[stream].due(t):
+                    samples.append((t, (cam, sim.data.qpos.copy())))
+        for t, item in samples:
+            self._sleep_until(t)
+            if isinstance(item, Wrench):
+                self.pub_wrench.put(item)
+            elif isinstance(item, SimTruth):
+                self.pub_truth.put(item)
+            else:
+                cam, qpos = item
+                cam.submit(self.stamp(t), qpos)
+        self.tick += 1
+
+    def _sleep_until(self, sim_ns: int) -> None:
+        """Realtime: wait for the wall time of a sim instant. Lockstep: never wait."""
+        if self.lockstep:
+            return
+        delay = self.t0 + sim_ns / NS - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+
+    def close(self) -> None:
+        self.stop_event.set()
+        for cam in self.cameras.values():
+            cam.close()
+        for closer in (
+            self.sub_cmd,
+            self.q_control,
+            self.q_reset,
+            self.pub_joints,
+            self.pub_wrench,
+            self.pub_status,
+            self.pub_truth,
+        ):
+            closer.close()
+        self.token.undeclare()
+        self.session.close()
+
+
+assert TIMESTEP * SUBSTEPS == TICK_S

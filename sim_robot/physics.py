@@ -1,0 +1,183 @@
+"""GhostSim: the MuJoCo world of one scenario, stepped by joint targets.
+
+No networking here: the robot process (node.py) owns rates and Zenoh; this module
+owns physics, the wrist sensor model and ground truth. Physics only: grasping,
+pressing and pivoting come from contacts and friction; object poses are set only
+when a scenario is loaded, never during an episode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from sim_robot.model import robot
+from sim_robot.model.bottles import KINDS
+from sim_robot.model.world import TABLE_Z, TIMESTEP, scene_xml
+from sim_robot.scenario import Scenario
+
+SUBSTEPS = 10  # 10 x 2 ms = one 20 ms control tick
+TICK_S = SUBSTEPS * TIMESTEP
+GRAVITY = 9.81
+SETTLE_S = 0.4
+
+
+@dataclass
+class FtNoise:
+    """Wrist F/T sensor model: white noise plus a slowly drifting bias (random walk)."""
+
+    force_sigma: float = 0.08  # N
+    torque_sigma: float = 0.004  # N m
+    force_drift: float = 0.02  # N per sqrt(s)
+    torque_drift: float = 0.001  # N m per sqrt(s)
+
+
+def entity_of(model: mujoco.MjModel, geom: int) -> str:
+    """A contact's party: bottle_i, table, floor, finger_left/right, robot."""
+    body = model.geom_bodyid[geom]
+    name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body) or ""
+    if name.startswith("bottle_") or name in ("finger_left", "finger_right", "table"):
+        return name
+    if body == 0:
+        return "floor"
+    return "robot"
+
+
+class GhostSim:
+    def __init__(self, scenario: Scenario, noise: FtNoise | None = None, noise_seed: int = 0):
+        self.noise = noise or FtNoise()
+        self.load(scenario, noise_seed)
+
+    # ------------------------------------------------------------------ loading
+    def load(self, scenario: Scenario, noise_seed: int | None = None) -> None:
+        self.scenario = scenario
+        bottles = []
+        for b in scenario.bottles:
+            pos, quat = b.pose()
+            bottles.append((b.name, KINDS[b.kind], pos, quat))
+        light = {
+            "dir": scenario.light_dir,
+            "diffuse": scenario.light_diffuse,
+            "ambient": scenario.light_ambient,
+        }
+        self.xml = scene_xml(bottles, light, scenario.head_jitter)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.qadr = np.array([m.jnt_qposadr[m.joint(j.name).id] for j in robot.JOINTS])
+        self.vadr = np.array([m.jnt_dofadr[m.joint(j.name).id] for j in robot.JOINTS])
+        self.act = np.array([m.actuator(f"act_{j.name}").id for j in robot.JOINTS])
+        self.ft_site = m.site(robot.FT_SITE).id
+        self.gripper = m.body(robot.GRIPPER_BODY).id
+        self.bottle_ids = [m.body(b.name).id for b in scenario.bottles]
+        self._f_adr = m.sensor_adr[m.sensor("ft_force").id]
+        self._t_adr = m.sensor_adr[m.sensor("ft_torque").id]
+        self.rng = np.random.default_rng(
+            [scenario.seed, noise_seed if noise_seed is not None else 0]
+        )
+        self.f_bias = self.rng.normal(0, 0.3, 3)
+        self.t_bias = self.rng.normal(0, 0.015, 3)
+        self.data.qpos[self.qadr] = robot.HOME
+        self.data.ctrl[self.act] = robot.HOME
+        mujoco.mj_forward(m, self.data)
+        # Let the bottles come to rest on the table before the episode starts.
+        for _ in range(int(SETTLE_S / TIMESTEP)):
+            mujoco.mj_step(m, self.data)
+        self.data.time = 0.0
+        self.targets = robot.HOME.copy()
+
+    # ------------------------------------------------------------------ stepping
+    @property
+    def time_ns(self) -> int:
+        return int(round(self.data.time * 1e9))
+
+    def set_targets(self, q: np.ndarray) -> None:
+        self.targets = np.asarray(q, dtype=float).copy()
+        self.data.ctrl[self.act] = self.targets
+
+    def substep(self) -> None:
+        mujoco.mj_step(self.model, self.data)
+        dt = TIMESTEP
+        self.f_bias += self.rng.normal(0, self.noise.force_drift * np.sqrt(dt), 3)
+        self.t_bias += self.rng.normal(0, self.noise.torque_drift * np.sqrt(dt), 3)
+
+    def step_tick(self) -> None:
+        for _ in range(SUBSTEPS):
+            self.substep()
+
+    # ------------------------------------------------------------------ sensing
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        d = self.data
+        return (
+            d.qpos[self.qadr].copy(),
+            d.qvel[self.vadr].copy(),
+            d.actuator_force[self.act].copy(),
+        )
+
+    def wrench_true(self) -> tuple[np.ndarray, np.ndarray]:
+        """Site-frame force/torque with the gripper's own weight tared out."""
+        d, m = self.data, self.model
+        f = d.sensordata[self._f_adr : self._f_adr + 3].copy()
+        t = d.sensordata[self._t_adr : self._t_adr + 3].copy()
+        rot = d.site_xmat[self.ft_site].reshape(3, 3)
+        mass = m.body_subtreemass[self.gripper]
+        weight_world = np.array([0.0, 0.0, -mass * GRAVITY])
+        w_site = rot.T @ weight_world
+        r_site = rot.T @ (d.subtree_com[self.gripper] - d.site_xpos[self.ft_site])
+        # The sensor reads what the arm exerts to hold the gripper: minus its weight.
+        f_static = -w_site
+        t_static = -np.cross(r_site, w_site)
+        return f - f_static, t - t_static
+
+    def wrench(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the sensor reports: tared reading + bias drift + white noise."""
+        f, t = self.wrench_true()
+        f = f + self.f_bias + self.rng.normal(0, self.noise.force_sigma, 3)
+        t = t + self.t_bias + self.rng.normal(0, self.noise.torque_sigma, 3)
+        return f, t
+
+    def tare(self) -> None:
+        """Zero the bias, as a driver's tare command does with the gripper empty."""
+        f, t = self.wrench_true()
+        self.f_bias = -f
+        self.t_bias = -t
+
+    # ------------------------------------------------------------------ truth
+    def tool_position(self) -> np.ndarray:
+        return self.data.site(robot.TOOL_SITE).xpos.copy()
+
+    def bottle_pose(self, i: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """Position, quaternion (w,x,y,z) and tilt (deg from vertical) of bottle i."""
+        b = self.bottle_ids[i]
+        pos = self.data.xpos[b].copy()
+        quat = self.data.xquat[b].copy()
+        axis = self.data.xmat[b].reshape(3, 3)[:, 2]
+        tilt = float(np.degrees(np.arccos(np.clip(abs(axis[2]), -1.0, 1.0))))
+        if axis[2] < 0:  # upside down counts as tilted past 90
+            tilt = 180.0 - tilt
+        return pos, quat, tilt
+
+    def contacts(self) -> dict[tuple[str, str], float]:
+        """Normal force summed per pair of entities (sorted names)."""
+        out: dict[tuple[str, str], float] = {}
+        f6 = np.zeros(6)
+        m, d = self.model, self.data
+        for i in range(d.ncon):
+            c = d.contact[i]
+            a, b = entity_of(m, c.geom1), entity_of(m, c.geom2)
+            if a == b:
+                continue
+            mujoco.mj_contactForce(m, d, i, f6)
+            key = (a, b) if a < b else (b, a)
+            out[key] = out.get(key, 0.0) + abs(float(f6[0]))
+        return out
+
+    def bottle_bottom_z(self, i: int) -> float:
+        """Lowest point of bottle i's body above the table plane (approximate)."""
+        kind = KINDS[self.scenario.bottles[i].kind]
+        pos, _, tilt = self.bottle_pose(i)
+        t = np.radians(min(tilt, 180 - tilt))
+        half_h, r = kind.height / 2, kind.radius
+        return float(pos[2] - (half_h * np.cos(t) + r * np.sin(t)) - TABLE_Z)

@@ -1,0 +1,146 @@
+"""Camera rendering in worker processes: MuJoCo offscreen (EGL) -> JPEG -> Zenoh.
+
+Rendering on software OpenGL holds the GIL for 5-10 ms a frame, which would jitter
+the 50 Hz joint stream, so each camera stream renders in its own process (spawned,
+never forked: Zenoh sessions do not survive fork). The physics process sends the
+joint/object state of a sample time; the worker renders it, encodes JPEG and
+publishes a foxglove.CompressedImage stamped with that sample time.
+Shadows, reflections, skybox and multisampling are off (7x cheaper in software).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+STREAMS = {
+    "gripper": ("gripper_cam",),
+    "head": ("head_left", "head_right"),  # stitched side by side into one panorama
+}
+HEIGHT, WIDTH = 480, 640
+
+
+@dataclass
+class RenderJob:
+    stamp_ns: int
+    qpos: np.ndarray
+
+
+def _worker(conn, stream: str, xml: str, endpoint_cfg: dict, key: str, quality: int) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.nice(10)  # the physics/publishing process must win the CPU over rendering
+    import cv2
+    import mujoco
+
+    from schemas import CompressedImage
+    from services.fabric import TypedPublisher, ZenohSettings, open_session
+
+    session = open_session(ZenohSettings(**endpoint_cfg))
+    pub = TypedPublisher(session, key, CompressedImage)
+    cams = STREAMS[stream]
+
+    def build(xml_text: str):
+        model = mujoco.MjModel.from_xml_string(xml_text)
+        data = mujoco.MjData(model)
+        renderer = mujoco.Renderer(model, HEIGHT, WIDTH)
+        return model, data, renderer
+
+    model, data, renderer = build(xml)
+    flags = (
+        mujoco.mjtRndFlag.mjRND_SHADOW,
+        mujoco.mjtRndFlag.mjRND_REFLECTION,
+        mujoco.mjtRndFlag.mjRND_SKYBOX,
+    )
+    conn.send(("ready",))
+    try:
+        while True:
+            msg = conn.recv()
+            if msg[0] == "stop":
+                break
+            if msg[0] == "load":
+                renderer.close()
+                model, data, renderer = build(msg[1])
+                conn.send(("loaded",))
+                continue
+            _, stamp_ns, qpos = msg
+            data.qpos[:] = qpos
+            mujoco.mj_kinematics(model, data)
+            mujoco.mj_camlight(model, data)
+            frames = []
+            for cam in cams:
+                renderer.update_scene(data, cam)
+                for f in flags:
+                    renderer.scene.flags[f] = 0
+                frames.append(renderer.render())
+            img = frames[0] if len(frames) == 1 else np.hstack(frames)
+            ok, buf = cv2.imencode(".jpg", img[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+            if ok:
+                pub.put(CompressedImage.make(stamp_ns, f"{stream}_camera", buf.tobytes()))
+            conn.send(("done", stamp_ns))
+    except (EOFError, KeyboardInterrupt):
+        pass
+    finally:
+        pub.close()
+        renderer.close()
+        session.close()
+
+
+class CameraWorker:
+    """One camera stream's render process; at most one frame in flight."""
+
+    def __init__(self, stream: str, xml: str, zenoh_cfg: dict, key: str, quality: int = 85):
+        ctx = mp.get_context("spawn")
+        self.stream = stream
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(
+            target=_worker,
+            args=(child, stream, xml, zenoh_cfg, key, quality),
+            name=f"render-{stream}",
+            daemon=True,
+        )
+        self.proc.start()
+        self.busy = False
+        self.rendered = 0
+        self.skipped = 0
+        if not self.conn.poll(60):
+            raise RuntimeError(f"camera worker {stream} did not start")
+        self.conn.recv()
+
+    def poll(self) -> None:
+        while self.busy and self.conn.poll():
+            if self.conn.recv()[0] == "done":
+                self.busy = False
+                self.rendered += 1
+
+    def submit(self, stamp_ns: int, qpos: np.ndarray) -> bool:
+        """Queue a frame; False (and counted) if the previous one is still rendering."""
+        self.poll()
+        if self.busy:
+            self.skipped += 1
+            return False
+        self.conn.send(("render", stamp_ns, qpos))
+        self.busy = True
+        return True
+
+    def wait(self, timeout: float = 10.0) -> None:
+        """Block until the frame in flight is published (lockstep)."""
+        if self.busy and self.conn.poll(timeout):
+            self.poll()
+
+    def load(self, xml: str) -> None:
+        self.wait()
+        self.conn.send(("load", xml))
+        if self.conn.poll(60):
+            self.conn.recv()
+
+    def close(self) -> None:
+        try:
+            self.conn.send(("stop",))
+        except (BrokenPipeError, OSError):
+            pass
+        self.proc.join(timeout=5)
+        if self.proc.is_alive():
+            self.proc.kill()
