@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
+from typing import Annotated
 
 import typer
 from rich.console import Console
 
 from services.fabric.cli import ConfigOpt, ConnectOpt, ListenOpt, setup_logging, zenoh_overrides
 
+DEMO_OUT = Path("data/demo")
 app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
 
 
@@ -40,19 +43,14 @@ def up(
 
 @app.command()
 def demo(
-    endpoint: str = typer.Option("tcp/127.0.0.1:7447", help="Router endpoint to use."),
+    out: Annotated[Path, typer.Option(help="Folder for the demo's episode files.")] = DEMO_OUT,
+    seed: Annotated[int, typer.Option(help="Scenario seed.")] = 0,
 ) -> None:
-    """The main job. For now: router + typed round trip through it, and what is pending."""
-    from deploy.skeleton import print_report, run_skeleton
+    """The main job: the embedded stack and one recorded PnR (the recovery lands later)."""
+    from deploy.demo import run_demo
 
     setup_logging("warning")
-    console = Console()
-    console.print("[bold]PnR embedded stack demo[/bold] (skeleton: the PnR recovery lands later)")
-    report = run_skeleton(endpoint)
-    print_report(report, console)
-    if report.round_trips == 0:
-        console.print("[red]no message made it through the router[/red]")
-        sys.exit(1)
+    sys.exit(run_demo(out, seed, Console()))
 
 
 if __name__ == "__main__":

@@ -249,6 +249,7 @@ class RobotStatus(Stamped):
     sim_time_ns: NonNegativeInt = 0
     tick: NonNegativeInt = 0
     scenario_seed: int | None = None
+    scenario_split: Literal["trained", "untrained"] | None = None
     # realtime: p99 lateness of the 50 Hz joint publication since the last 1 Hz status
     loop_late_p99_ms: Annotated[float, Field(ge=0)] | None = None
 

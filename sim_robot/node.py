@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import zenoh
 
 from schemas import (
     JOINT_NAMES,
@@ -103,10 +104,17 @@ class RobotNode:
         self.session = open_session(settings.zenoh)
         z = self.session
         rid = self.rid
-        self.pub_joints = TypedPublisher(z, keys.joints(rid), JointState, express=True)
-        self.pub_wrench = TypedPublisher(z, keys.wrench(rid), Wrench, express=True)
-        self.pub_status = TypedPublisher(z, keys.status(rid), RobotStatus)
-        self.pub_truth = TypedPublisher(z, keys.sim_truth(rid), SimTruth)
+        # State streams get their own high-priority queues: image traffic through the
+        # router must never delay or drop them (measured: 1 in 30,000 dropped otherwise).
+        hi = zenoh.Priority.INTERACTIVE_HIGH
+        self.pub_joints = TypedPublisher(z, keys.joints(rid), JointState, express=True, priority=hi)
+        self.pub_wrench = TypedPublisher(z, keys.wrench(rid), Wrench, express=True, priority=hi)
+        self.pub_status = TypedPublisher(
+            z, keys.status(rid), RobotStatus, priority=hi, drop_when_congested=False
+        )
+        self.pub_truth = TypedPublisher(
+            z, keys.sim_truth(rid), SimTruth, priority=hi, drop_when_congested=False
+        )
         self.sub_cmd = TypedSubscriber(z, keys.cmd_joints(rid), JointCommand, self._on_command)
         self.q_control = TypedQueryable(z, keys.control(rid), ControlRequest, self._on_control)
         self.q_reset = TypedQueryable(z, keys.sim_reset(rid), SimResetRequest, self._on_reset)
@@ -304,6 +312,7 @@ class RobotNode:
                 sim_time_ns=self.sim.time_ns,
                 tick=self.tick,
                 scenario_seed=self.sim.scenario.seed,
+                scenario_split=self.sim.scenario.split,
                 loop_late_p99_ms=self._late_p99_ms,
             )
 

@@ -39,7 +39,9 @@ def _worker(conn, stream: str, xml: str, endpoint_cfg: dict, key: str, quality: 
     from services.fabric import TypedPublisher, ZenohSettings, open_session
 
     session = open_session(ZenohSettings(**endpoint_cfg))
-    pub = TypedPublisher(session, key, CompressedImage)
+    import zenoh
+
+    pub = TypedPublisher(session, key, CompressedImage, priority=zenoh.Priority.DATA_LOW)
     cams = STREAMS[stream]
 
     def build(xml_text: str):

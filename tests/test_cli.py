@@ -56,15 +56,14 @@ def test_setup_twice_installs_nothing():
     assert "environment ready" in out.stderr
 
 
-def test_demo_skeleton_runs(tmp_path):
-    from tests.conftest import free_port
-
+def test_demo_runs_a_recorded_pnr(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "deploy", "demo", "--endpoint", f"tcp/127.0.0.1:{free_port()}"],
+        [sys.executable, "-m", "deploy", "demo", "--out", str(tmp_path), "--seed", "2"],
         cwd=ROOT,
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=300,
     )
     assert out.returncode == 0, out.stdout + out.stderr
-    assert "200 JointState" in out.stdout
+    assert "ground truth verdict" in out.stdout and "success" in out.stdout
+    assert list(tmp_path.glob("*.mcap"))

@@ -73,9 +73,13 @@ class TypedPublisher(Generic[M]):
             self.sent += 1
         return seq
 
-    def put_raw(self, payload: bytes, attachment: bytes | None = None) -> None:
+    def put_raw(
+        self, payload: bytes, attachment: bytes | None = None, encoding: str | None = None
+    ) -> None:
         """Publish wire bytes as they are (recorder play keeps the recorded seqs)."""
-        self._pub.put(payload, attachment=attachment)
+        self._pub.put(
+            payload, attachment=attachment, encoding=_encoding(encoding) if encoding else None
+        )
         self.sent += 1
 
     def close(self) -> None:

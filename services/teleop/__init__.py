@@ -1,1 +1,1 @@
-"""VR teleop bridge: controller pose and buttons -> IK -> joint commands."""
+"""VR teleop: the bridge (VrInput -> IK -> JointCommand) and the scripted operator."""

@@ -1,19 +1,76 @@
-"""`python -m services.teleop`: vR teleop bridge: controller pose and buttons -> IK -> joint
-commands.
+"""`python -m services.teleop`: the VR teleop bridge (VR pose + buttons -> IK -> joint commands).
 
-Not built yet (issue 4): every command answers --help and exits 2.
+With --scripted, the scripted operator runs beside it on standby for handovers.
 """
+
+from __future__ import annotations
+
+import signal
+import threading
+from typing import Annotated
 
 import typer
 
-app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
+from services.fabric.cli import (
+    ConfigOpt,
+    ConnectOpt,
+    ListenOpt,
+    ModeOpt,
+    RobotIdOpt,
+    setup_logging,
+    zenoh_overrides,
+)
+
+app = typer.Typer(help=__doc__, add_completion=False)
 
 
-@app.command("run")
-def run_cmd() -> None:
-    """Not built yet (issue 4)."""
-    typer.echo("services.teleop run: not built yet (issue 4)", err=True)
-    raise typer.Exit(2)
+@app.callback(invoke_without_command=True)
+def main(
+    robot_id: RobotIdOpt = None,
+    scripted: Annotated[
+        bool, typer.Option("--scripted", help="Run the scripted operator on standby too.")
+    ] = False,
+    operator: Annotated[str | None, typer.Option(help="Operator id in sessions.")] = None,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    mode: ModeOpt = None,
+    config: ConfigOpt = None,
+    log_level: Annotated[str | None, typer.Option(help="debug, info, warning, error.")] = None,
+) -> None:
+    """Run the teleop bridge until SIGINT/SIGTERM."""
+    from services.teleop.bridge import TeleopBridge
+    from services.teleop.settings import TeleopSettings
+
+    over = {
+        k: v
+        for k, v in {"robot_id": robot_id, "operator": operator, "log_level": log_level}.items()
+        if v is not None
+    }
+    if scripted:
+        over["scripted"] = True
+    s = TeleopSettings.load(config, **over, **zenoh_overrides(connect, listen, mode))
+    setup_logging(s.log_level)
+    bridge = TeleopBridge(s)
+    op = None
+    if s.scripted:
+        from services.teleop.scripted import ScriptedOperator
+
+        op = ScriptedOperator(s, bridge.z)
+        threading.Thread(target=op.standby, daemon=True).start()
+
+    def stop(*_):
+        bridge.stop_event.set()
+        if op is not None:
+            op.stop_event.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, stop)
+    try:
+        bridge.run()
+    finally:
+        if op is not None:
+            op.close()
+        bridge.close()
 
 
 if __name__ == "__main__":

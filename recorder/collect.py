@@ -1,0 +1,202 @@
+"""`recorder collect`: N scripted teleop episodes against the sim, recorded to MCAP.
+
+Starts what it needs (router, sim robot, teleop bridge, recorder) as child processes
+unless --connect points at a running stack; the scripted operator acts through VR
+input only, so the recorded actions are what a VR session would produce. Failed
+demonstrations are kept, marked `outcome: failure` in the episode metadata.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+import schemas as s
+from schemas import keys
+from services.fabric import LivelinessWatcher, ZenohSettings, open_session, query
+
+
+@dataclass
+class EpisodeResult:
+    index: int
+    seed: int
+    outcome: str
+    wall_s: float
+    file: str | None
+
+
+def _spawn(args: list[str], log_dir: Path, name: str) -> subprocess.Popen:
+    log = open(log_dir / f"{name}.log", "w")  # noqa: SIM115 - lives as long as the child
+    return subprocess.Popen(
+        [sys.executable, *args],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def collect(
+    episodes: int,
+    split: str,
+    out: Path,
+    seed: int = 0,
+    clock: str = "lockstep",
+    cameras: bool = True,
+    connect: str | None = None,
+    robot_id: str = "ghost-01",
+    operator_seed: int = 0,
+) -> list[EpisodeResult]:
+    from services.teleop.scripted import ScriptedOperator
+    from services.teleop.settings import TeleopSettings
+
+    out.mkdir(parents=True, exist_ok=True)
+    log_dir = out / "logs"
+    log_dir.mkdir(exist_ok=True)
+    children: list[subprocess.Popen] = []
+    endpoint = connect or f"tcp/127.0.0.1:{_free_port()}"
+    console = Console(stderr=True)
+    try:
+        if connect is None:
+            children.append(
+                _spawn(["-m", "deploy", "router", "--listen", endpoint], log_dir, "router")
+            )
+            sim = [
+                "-m",
+                "sim_robot",
+                "--connect",
+                endpoint,
+                "--robot-id",
+                robot_id,
+                "--clock",
+                clock,
+                "--split",
+                split,
+                "--scenario",
+                str(seed),
+            ]
+            if not cameras:
+                sim.append("--no-cameras")
+            children.append(_spawn(sim, log_dir, "sim_robot"))
+            children.append(
+                _spawn(
+                    ["-m", "services.teleop", "--connect", endpoint, "--robot-id", robot_id],
+                    log_dir,
+                    "teleop",
+                )
+            )
+        children.append(
+            _spawn(
+                [
+                    "-m",
+                    "recorder",
+                    "record",
+                    "--connect",
+                    endpoint,
+                    "--robot-id",
+                    robot_id,
+                    "--out",
+                    str(out),
+                ],
+                log_dir,
+                "recorder",
+            )
+        )
+        z = open_session(ZenohSettings(connect=[endpoint]))
+        watcher = LivelinessWatcher(z)
+        for kind in ("sim_robot", "teleop", "recorder"):
+            if not watcher.wait_for(kind, robot_id, timeout=90):
+                raise RuntimeError(f"{kind} did not come up (see {log_dir}/{kind}.log)")
+        op = ScriptedOperator(
+            TeleopSettings(
+                robot_id=robot_id,
+                zenoh=ZenohSettings(connect=[endpoint]),
+                seed=operator_seed,
+                operator="scripted",
+            ),
+            z,
+        )
+        results: list[EpisodeResult] = []
+        with Progress(
+            TextColumn("[bold]collect[/bold] {task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=console,
+        ) as bar:
+            task = bar.add_task(split, total=episodes)
+            for i in range(episodes):
+                t0 = time.monotonic()
+                before = set(out.glob("*.mcap"))
+                reply = query(
+                    z,
+                    keys.sim_reset(robot_id),
+                    s.SimResetRequest(seed=seed + i, split=split),
+                    s.SimResetReply,
+                    timeout=60,
+                )
+                if not reply.ok:
+                    raise RuntimeError(f"sim reset failed: {reply.reason}")
+                time.sleep(0.3)
+                try:
+                    outcome = op.episode().value
+                except (TimeoutError, RuntimeError) as err:
+                    outcome = f"error: {err}"
+                time.sleep(1.0)  # let the recorder close the file
+                new = sorted(set(out.glob("*.mcap")) - before)
+                results.append(
+                    EpisodeResult(
+                        i, seed + i, outcome, time.monotonic() - t0, str(new[-1]) if new else None
+                    )
+                )
+                bar.update(
+                    task,
+                    advance=1,
+                    description=f"{split}: {sum(r.outcome == 'success' for r in results)}"
+                    f" ok / {len(results)}",
+                )
+        op.close()
+        watcher.close()
+        z.close()
+        return results
+    finally:
+        for p in reversed(children):
+            p.terminate()
+        for p in reversed(children):
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def print_summary(results: list[EpisodeResult], console: Console | None = None) -> None:
+    console = console or Console()
+    table = Table(title="collected episodes")
+    for col in ("#", "seed", "outcome", "wall (s)", "file"):
+        table.add_column(col)
+    for r in results:
+        table.add_row(
+            str(r.index),
+            str(r.seed),
+            r.outcome,
+            f"{r.wall_s:.1f}",
+            Path(r.file).name if r.file else "MISSING",
+        )
+    console.print(table)
+    ok = sum(r.outcome == "success" for r in results)
+    console.print(f"{ok}/{len(results)} successful; failed demonstrations are kept and marked")

@@ -1,0 +1,132 @@
+"""MCAP episode files: channels named by Zenoh key, JSON messages with JSON Schemas.
+
+Every channel's schema is the message model's JSON Schema (encoding `jsonschema`),
+images are foxglove.CompressedImage in JSON, so files open in Foxglove as they are.
+Chunks are zstd and small, and the file is flushed often, so a crash loses at most
+the last flush interval; `repair` rewrites a truncated file into a valid one.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+import schemas as s
+
+PROFILE = ""
+LIBRARY = "pnr-recorder"
+
+
+class EpisodeWriter:
+    def __init__(self, path: Path, chunk_size: int = 256 * 1024):
+        self.path = path
+        self.file: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in finish()
+        self.writer = Writer(self.file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.writer.start(profile=PROFILE, library=LIBRARY)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq: dict[str, int] = {}
+        self.messages = 0
+        self.bytes = 0
+        self.closed = False
+
+    def channel(self, key: str, model: type[s.Message]) -> int:
+        ch = self._channels.get(key)
+        if ch is None:
+            name = s.schema_name(model)
+            sid = self._schemas.get(name)
+            if sid is None:
+                data = json.dumps(s.json_schema(model)).encode()
+                sid = self.writer.register_schema(name=name, encoding="jsonschema", data=data)
+                self._schemas[name] = sid
+            ch = self.writer.register_channel(topic=key, message_encoding="json", schema_id=sid)
+            self._channels[key] = ch
+        return ch
+
+    def add(self, key: str, model: type[s.Message], data: bytes, log_ns: int, pub_ns: int) -> None:
+        ch = self.channel(key, model)
+        seq = self._seq.get(key, 0)
+        self._seq[key] = seq + 1
+        self.writer.add_message(ch, log_time=log_ns, data=data, publish_time=pub_ns, sequence=seq)
+        self.messages += 1
+        self.bytes += len(data)
+
+    def metadata(self, name: str, values: dict[str, object]) -> None:
+        self.writer.add_metadata(name, {k: _text(v) for k, v in values.items()})
+
+    def flush(self) -> None:
+        self.writer.flush()
+        self.file.flush()
+
+    def finish(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self.writer.finish()
+        finally:
+            self.file.close()
+
+
+def _text(v: object) -> str:
+    return v if isinstance(v, str) else json.dumps(v)
+
+
+@dataclass
+class Record:
+    key: str
+    schema_name: str
+    data: bytes
+    log_ns: int
+    pub_ns: int
+
+
+def read_messages(path: Path) -> Iterator[Record]:
+    """Messages of a valid MCAP file in log-time order."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            yield Record(
+                channel.topic,
+                schema.name if schema else "",
+                message.data,
+                message.log_time,
+                message.publish_time,
+            )
+
+
+def read_metadata(path: Path) -> dict[str, dict[str, str]]:
+    with open(path, "rb") as f:
+        return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+
+
+def salvage(path: Path) -> tuple[list[Schema], list[Channel], list[Message], list[Metadata], str]:
+    """Every complete record of a possibly truncated file, in file order."""
+    schemas: list[Schema] = []
+    channels: list[Channel] = []
+    messages: list[Message] = []
+    metadata: list[Metadata] = []
+    status = "complete"
+    with open(path, "rb") as f:
+        try:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Schema):
+                    schemas.append(rec)
+                elif isinstance(rec, Channel):
+                    channels.append(rec)
+                elif isinstance(rec, Message):
+                    messages.append(rec)
+                elif isinstance(rec, Metadata):
+                    metadata.append(rec)
+        except (McapError, EOFError, ValueError, OSError, Exception) as err:  # noqa: BLE001
+            status = f"truncated: {type(err).__name__}"
+    return schemas, channels, messages, metadata, status

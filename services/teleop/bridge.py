@@ -1,0 +1,269 @@
+"""VR teleop bridge: VrInput (controller pose, trigger, buttons) -> IK -> JointCommand.
+
+Answers every JointState of the robot (50 Hz; in lockstep, every tick) while it
+holds control: the clutch (`engage`) makes the tool follow the controller pose in
+the robot base frame, limited to a safe tool speed; the trigger closes the gripper.
+Buttons: A starts a session (claims control) or stops it as a success, B stops it
+as a failure, menu marks a moment. Sessions are announced as TeleopSession events.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import uuid
+
+import numpy as np
+import zenoh
+
+from schemas import (
+    CommandSource,
+    ControlAction,
+    ControlReply,
+    ControlRequest,
+    JointCommand,
+    JointState,
+    Outcome,
+    RobotStatus,
+    TeleopEvent,
+    TeleopSession,
+    VrInput,
+    keys,
+)
+from services.fabric import (
+    QueryError,
+    TypedPublisher,
+    TypedSubscriber,
+    declare_alive,
+    open_session,
+    query,
+)
+from services.teleop.settings import TeleopSettings
+from sim_robot.kinematics import ToolIK
+from sim_robot.model.robot import FINGER_OPEN, VMAX
+
+log = logging.getLogger(__name__)
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat(r: np.ndarray) -> np.ndarray:
+    import mujoco
+
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.asarray(r, float).reshape(9))
+    return q
+
+
+def limit_rotation(r_from: np.ndarray, r_to: np.ndarray, max_angle: float) -> np.ndarray:
+    """Rotate from r_from toward r_to by at most max_angle (radians)."""
+    delta = r_to @ r_from.T
+    angle = float(np.arccos(np.clip((np.trace(delta) - 1) / 2, -1.0, 1.0)))
+    if angle <= max_angle or angle < 1e-9:
+        return r_to
+    import mujoco
+
+    axis_angle = np.zeros(3)
+    quat = matrix_to_quat(delta)
+    mujoco.mju_quat2Vel(axis_angle, quat, 1.0)
+    axis = axis_angle / np.linalg.norm(axis_angle)
+    step = np.zeros(4)
+    mujoco.mju_axisAngle2Quat(step, axis, max_angle)
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, step)
+    return m.reshape(3, 3) @ r_from
+
+
+class TeleopBridge:
+    def __init__(self, settings: TeleopSettings):
+        self.s = settings
+        self.rid = settings.robot_id
+        self.client_id = settings.teleop_id()
+        self.ik = ToolIK()
+        self.session_id: str | None = None
+        self.session_operator = settings.operator
+        self.q_cmd: np.ndarray | None = None  # last commanded joint vector
+        self.stop_event = threading.Event()
+        self._vr: VrInput | None = None
+        self._vr_cond = threading.Condition()
+        self._buttons = {"a": False, "b": False, "menu": False}
+        self._owner: str | None = None
+        self.commands_sent = 0
+        z = self.z = open_session(settings.zenoh)
+        self.pub_cmd = TypedPublisher(
+            z,
+            keys.cmd_joints(self.rid),
+            JointCommand,
+            express=True,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+        )
+        self.pub_session = TypedPublisher(
+            z, keys.teleop_session(self.rid), TeleopSession, drop_when_congested=False
+        )
+        self.sub_status = TypedSubscriber(z, keys.status(self.rid), RobotStatus, self._on_status)
+        self.sub_vr = TypedSubscriber(z, keys.teleop_vr(self.rid), VrInput, self._on_vr)
+        self.sub_joints = TypedSubscriber(z, keys.joints(self.rid), JointState, handler="latest")
+        self.token = declare_alive(z, "teleop", self.rid)
+        self.status: RobotStatus | None = None
+
+    # ---------------------------------------------------------------- inputs
+    def _on_status(self, st: RobotStatus, _k: str) -> None:
+        self.status = st
+        self._owner = st.owner
+
+    def _on_vr(self, vr: VrInput, _k: str) -> None:
+        with self._vr_cond:
+            self._vr = vr
+            self._vr_cond.notify_all()
+        pressed = {name: getattr(vr.buttons, name) for name in self._buttons}
+        rising = [n for n, v in pressed.items() if v and not self._buttons[n]]
+        self._buttons = pressed
+        if vr.operator:
+            self.session_operator = vr.operator
+        for name in rising:
+            threading.Thread(target=self._button, args=(name,), daemon=True).start()
+
+    def _button(self, name: str) -> None:
+        if name == "a":
+            if self.session_id is None:
+                self.start_session()
+            else:
+                self.stop_session(Outcome.SUCCESS)
+        elif name == "b" and self.session_id is not None:
+            self.stop_session(Outcome.FAILURE)
+        elif name == "menu" and self.session_id is not None:
+            self._session_event(TeleopEvent.MARK, label="operator mark")
+
+    # ---------------------------------------------------------------- sessions
+    def _control(self, action: ControlAction) -> ControlReply | None:
+        req = ControlRequest(action=action, client_id=self.client_id, source=CommandSource.TELEOP)
+        try:
+            return query(self.z, keys.control(self.rid), req, ControlReply, timeout=3.0)
+        except QueryError as err:
+            log.error("control %s failed: %s", action, err)
+            return None
+
+    def _session_event(self, event: TeleopEvent, outcome=None, label=None) -> None:
+        st = self.status
+        meta = {}
+        if st is not None:
+            meta = {"scenario_seed": st.scenario_seed, "scenario_split": st.scenario_split}
+        self.pub_session.put(
+            TeleopSession(
+                stamp_ns=self._now_stamp(),
+                event=event,
+                session_id=self.session_id or "none",
+                operator=self.session_operator,
+                task=self.s.task,
+                outcome=outcome,
+                label=label,
+                metadata=meta,
+            )
+        )
+
+    def start_session(self) -> str:
+        self.session_id = f"{self.rid}-{uuid.uuid4().hex[:10]}"
+        reply = self._control(ControlAction.CLAIM)
+        if reply is None or not reply.ok:
+            log.error("could not claim control for the session")
+        self.q_cmd = None
+        self._session_event(TeleopEvent.START)
+        log.info("session %s started by %s", self.session_id, self.session_operator)
+        return self.session_id
+
+    def stop_session(self, outcome: Outcome) -> None:
+        if self.session_id is None:
+            return
+        self._session_event(TeleopEvent.STOP, outcome=outcome)
+        log.info("session %s stopped: %s", self.session_id, outcome)
+        self.session_id = None
+        if self.s.release_on_stop:
+            self._control(ControlAction.RELEASE)
+
+    def _now_stamp(self) -> int:
+        js = self.sub_joints.latest()
+        return js.stamp_ns if js is not None else time.time_ns()
+
+    # ---------------------------------------------------------------- control loop
+    def run(self) -> None:
+        print(f"teleop {self.client_id} ready", flush=True)
+        last_tick = None
+        while not self.stop_event.is_set():
+            got = self.sub_joints.recv(timeout=0.2)
+            if got is None:
+                continue
+            js = got[0]
+            if js.tick is not None and js.tick == last_tick:
+                continue
+            last_tick = js.tick
+            if self._owner != self.client_id:
+                self.q_cmd = None
+                continue
+            self.pub_cmd.put(self.command_for(js))
+
+    def _vr_for(self, js: JointState) -> VrInput | None:
+        lockstep = self.status is not None and self.status.clock == "lockstep"
+        with self._vr_cond:
+            if lockstep:
+                end = time.monotonic() + self.s.lockstep_vr_wait_s
+                while self._vr is None or self._vr.stamp_ns < js.stamp_ns:
+                    remaining = end - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    self._vr_cond.wait(remaining)
+                return self._vr
+            vr = self._vr
+        if vr is None or (time.time_ns() - vr.stamp_ns) / 1e9 > self.s.vr_timeout_s:
+            return None
+        return vr
+
+    def command_for(self, js: JointState) -> JointCommand:
+        """The joint targets for this tick: follow the VR hand, or hold."""
+        measured = np.array(js.position)
+        if self.q_cmd is None:
+            self.q_cmd = measured.copy()
+        vr = self._vr_for(js)
+        q = self.q_cmd.copy()
+        if vr is not None and vr.buttons.engage:
+            dt = 0.02
+            p_now, r_now = self.ik.tool_pose(q)
+            p_goal = np.array(vr.pose.position)
+            step = p_goal - p_now
+            dist = float(np.linalg.norm(step))
+            if dist > self.s.max_tool_speed * dt:
+                p_goal = p_now + step * (self.s.max_tool_speed * dt / dist)
+            r_goal = limit_rotation(
+                r_now, quat_to_matrix(vr.pose.orientation), self.s.max_tool_turn * dt
+            )
+            q_ik = self.ik.solve(q, p_goal, r_goal, iterations=15)
+            q = q + np.clip(q_ik - q, -VMAX * dt, VMAX * dt)  # joint velocity limits, rail too
+        if vr is not None:
+            q[8:] = FINGER_OPEN * (1.0 - vr.trigger)
+        self.q_cmd = q
+        self.commands_sent += 1
+        return JointCommand(
+            stamp_ns=js.stamp_ns,
+            position=q.tolist(),
+            source=CommandSource.TELEOP,
+            sender=self.client_id,
+            tick=js.tick,
+        )
+
+    def close(self) -> None:
+        self.stop_event.set()
+        if self.session_id is not None:
+            self.stop_session(Outcome.ABORTED)
+        for c in (self.sub_status, self.sub_vr, self.sub_joints, self.pub_cmd, self.pub_session):
+            c.close()
+        self.token.undeclare()
+        self.z.close()

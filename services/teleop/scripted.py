@@ -1,0 +1,413 @@
+"""The scripted operator: stands in for the human in the VR headset.
+
+It watches the world through sim truth (the human's eyes), and acts only through
+VrInput on `teleop/{rid}/vr`, so what gets recorded is exactly what a VR session
+produces. Its PnR strategy is the paper's: grasp the lying bottle from above, turn
+it perpendicular to the table edge, press it against the edge until upright in the
+grasp (closed loop on what it sees), place it standing, release, retreat.
+Randomised per episode (speeds, heights, grasp point, place spot, hand tremor),
+seeded. As a handover operator it finishes a task from whatever state it finds.
+
+    python -m services.teleop.scripted --episodes 3 --seed 0   # perform episodes now
+    python -m services.teleop.scripted --standby               # wait for handovers
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Generator
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas import (
+    HandoverRequest,
+    HandoverResponse,
+    HandoverStatus,
+    JointState,
+    Outcome,
+    Pose,
+    RobotStatus,
+    SimTruth,
+    VrButtons,
+    VrInput,
+    keys,
+)
+from services.fabric import TypedPublisher, TypedSubscriber, declare_alive, open_session
+from services.teleop.bridge import matrix_to_quat
+from services.teleop.settings import TeleopSettings
+from sim_robot.judge import PLACE_TILT
+from sim_robot.kinematics import ToolIK, down_rotation
+from sim_robot.model.bottles import KINDS
+from sim_robot.model.world import TABLE_EDGE_X, TABLE_Z
+
+log = logging.getLogger(__name__)
+TICK = 0.02
+
+
+@dataclass
+class Hand:
+    """What the operator's hand does this tick."""
+
+    pos: np.ndarray
+    yaw: float
+    trigger: float
+    engage: bool = True
+    a: bool = False
+    b: bool = False
+
+
+@dataclass
+class Style:
+    """Per-episode randomisation of the operator."""
+
+    speed: float
+    approach_h: float
+    grasp_offset: float
+    place_xy: tuple[float, float]
+    tremor: float
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator) -> Style:
+        return cls(
+            speed=float(rng.uniform(0.8, 1.3)),
+            approach_h=float(rng.uniform(0.10, 0.14)),
+            grasp_offset=float(rng.uniform(-0.008, 0.008)),
+            place_xy=(float(rng.uniform(0.42, 0.50)), float(rng.uniform(-0.08, 0.08))),
+            tremor=float(rng.uniform(0.0005, 0.0015)),
+        )
+
+
+class ScriptedOperator:
+    def __init__(self, settings: TeleopSettings, z=None):
+        self.s = settings
+        self.rid = settings.robot_id
+        self.own_session = z is None
+        self.z = z if z is not None else open_session(settings.zenoh)
+        self.ik = ToolIK()
+        self.pub_vr = TypedPublisher(self.z, keys.teleop_vr(self.rid), VrInput, express=True)
+        self.sub_truth = TypedSubscriber(
+            self.z, keys.sim_truth(self.rid), SimTruth, handler="latest"
+        )
+        self.sub_joints = TypedSubscriber(
+            self.z, keys.joints(self.rid), JointState, handler="queue", capacity=8
+        )
+        self.sub_status = TypedSubscriber(
+            self.z, keys.status(self.rid), RobotStatus, handler="latest"
+        )
+        self.pub_handover = TypedPublisher(
+            self.z, keys.handover_response(self.rid), HandoverResponse, drop_when_congested=False
+        )
+        self._handover: HandoverRequest | None = None
+        self._handover_lock = threading.Lock()
+        self.sub_handover = TypedSubscriber(
+            self.z, keys.handover_request(self.rid), HandoverRequest, self._on_handover
+        )
+        self.rng = np.random.default_rng(settings.seed)
+        self.stop_event = threading.Event()
+        self.token = declare_alive(self.z, "operator", self.rid)
+        self.last_hand: Hand | None = None
+
+    # ------------------------------------------------------------------ world view
+    def truth(self, timeout: float = 5.0) -> SimTruth:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            t = self.sub_truth.drain()
+            if t is not None:
+                return t
+            time.sleep(0.01)
+        raise TimeoutError("no sim truth: is the simulated robot running?")
+
+    def _bottle(self, truth: SimTruth):
+        return next(o for o in truth.objects if o.name == "bottle_0")
+
+    def _held(self, truth: SimTruth) -> bool:
+        f = {("bottle_0", "finger_left"): 0.0, ("bottle_0", "finger_right"): 0.0}
+        for c in truth.contacts:
+            if (c.a, c.b) in f:
+                f[(c.a, c.b)] += c.normal_force
+        return all(v > 1.0 for v in f.values())
+
+    # ------------------------------------------------------------------ motion primitives
+    def _move(self, hand: Hand, goal, yaw: float, duration: float, trigger=None):
+        """Smoothly move the hand to goal/yaw over `duration` seconds of robot time."""
+        start_pos, start_yaw, start_trig = hand.pos.copy(), hand.yaw, hand.trigger
+        n = max(1, int(round(duration / TICK)))
+        for i in range(1, n + 1):
+            a = i / n
+            a = 3 * a * a - 2 * a * a * a
+            hand.pos = start_pos + (np.asarray(goal, float) - start_pos) * a
+            hand.yaw = start_yaw + (yaw - start_yaw) * a
+            if trigger is not None:
+                hand.trigger = start_trig + (trigger - start_trig) * a
+            yield hand
+
+    def _hold(self, hand: Hand, duration: float):
+        for _ in range(max(1, int(round(duration / TICK)))):
+            yield hand
+
+    def plan(self, hand: Hand, style: Style, start_at: str = "pick") -> Generator:
+        """Yields the hand each tick; returns an Outcome. Reads truth as it goes."""
+        sp = style.speed
+        truth = self.truth()
+        bottle = self._bottle(truth)
+        kind = KINDS[bottle.kind]
+        if start_at == "pick":
+            if hand.trigger > 0.1 or hand.pos[2] < TABLE_Z + 0.15:  # free the hand first
+                yield from self._move(hand, hand.pos, hand.yaw, 0.5, trigger=0.0)
+                up = hand.pos.copy()
+                up[2] = max(up[2], TABLE_Z + 0.25)
+                yield from self._move(hand, up, hand.yaw, 1.0 * sp)
+            truth = self.truth()
+            bottle = self._bottle(truth)
+            axis = _axis(bottle.quaternion)
+            yaw = float(np.arctan2(axis[1], axis[0]))
+            if abs(yaw) > np.pi / 2:  # cap toward the robot: grasp turned around
+                yaw -= np.sign(yaw) * np.pi
+            c = np.asarray(bottle.position) + axis * style.grasp_offset
+            above = np.array([c[0], c[1], c[2] + style.approach_h])
+            yield from self._move(hand, above, yaw, 1.5 * sp)
+            yield from self._move(hand, [c[0], c[1], c[2]], yaw, 1.0 * sp)
+            yield from self._move(hand, hand.pos, yaw, 0.6, trigger=1.0)
+            yield from self._hold(hand, 0.3)
+            yield from self._move(hand, [c[0], c[1], TABLE_Z + 0.20], yaw, 1.0 * sp)
+            yield from self._hold(hand, 0.3)
+            if not self._held(self.truth()):
+                return Outcome.FAILURE
+            start_at = "press"
+        if start_at == "press":
+            px = TABLE_EDGE_X - 0.035
+            yield from self._move(hand, [px, 0.0, TABLE_Z + 0.20], 0.0, 1.2 * sp)
+            z = TABLE_Z + kind.radius + 0.03
+            yield from self._move(hand, [px, 0.0, z], 0.0, 1.0 * sp)
+            for _ in range(80):  # keep pressing until it looks upright
+                if self._bottle(self.truth()).tilt_deg < 8.0:
+                    break
+                z -= 0.004
+                px = min(px + 0.001, TABLE_EDGE_X - 0.014)  # lean in: short bottles stick
+                yield from self._move(hand, [px, 0.0, z], 0.0, 0.08)
+            yield from self._hold(hand, 0.3)
+            if self._bottle(self.truth()).tilt_deg > 20.0 or not self._held(self.truth()):
+                return Outcome.FAILURE
+            start_at = "place"
+        if start_at == "place":
+            x, y = style.place_xy
+            lift = TABLE_Z + kind.height / 2 + 0.08
+            yield from self._move(hand, [hand.pos[0], hand.pos[1], lift], hand.yaw, 1.0 * sp)
+            yield from self._move(hand, [x, y, TABLE_Z + kind.height / 2 + 0.06], 0.0, 1.2 * sp)
+            z = TABLE_Z + kind.height / 2 + 0.03
+            yield from self._move(hand, [x, y, z], 0.0, 0.6 * sp)
+            for _ in range(30):  # lower until the bottom touches the table
+                t = self.truth()
+                if any(
+                    {c.a, c.b} == {"bottle_0", "table"} and c.normal_force > 0.5 for c in t.contacts
+                ):
+                    break
+                z -= 0.003
+                yield from self._move(hand, [x, y, z], 0.0, 0.06)
+            yield from self._move(hand, hand.pos, 0.0, 0.6, trigger=0.0)
+            yield from self._move(hand, [x, y, TABLE_Z + kind.height / 2 + 0.25], 0.0, 1.2 * sp)
+            yield from self._hold(hand, 2.2)
+            b = self._bottle(self.truth())
+            return Outcome.SUCCESS if b.tilt_deg <= PLACE_TILT else Outcome.FAILURE
+        return Outcome.FAILURE
+
+    # ------------------------------------------------------------------ driving
+    def _hand_now(self) -> Hand:
+        js = self._next_joints()
+        pos, rot = self.ik.tool_pose(np.array(js.position))
+        yaw = float(np.arctan2(-rot[0, 1], rot[1, 1]))
+        trigger = float(np.clip(1.0 - js.position[8] / 0.045, 0.0, 1.0))
+        return Hand(pos=pos, yaw=yaw, trigger=trigger)
+
+    def _next_joints(self, timeout: float = 5.0) -> JointState:
+        got = self.sub_joints.recv(timeout=timeout)
+        if got is None:
+            raise TimeoutError("no joint states: is the robot running?")
+        return got[0]
+
+    def _publish(self, hand: Hand, stamp_ns: int, style: Style | None) -> None:
+        tremor = style.tremor if style else 0.0
+        pos = hand.pos + self.rng.normal(0.0, tremor, 3)
+        self.pub_vr.put(
+            VrInput(
+                stamp_ns=stamp_ns,
+                pose=Pose(
+                    position=pos.tolist(),
+                    orientation=matrix_to_quat(down_rotation(hand.yaw)).tolist(),
+                ),
+                grip=1.0 if hand.engage else 0.0,
+                trigger=float(np.clip(hand.trigger, 0.0, 1.0)),
+                buttons=VrButtons(engage=hand.engage, a=hand.a, b=hand.b),
+                operator=self.s.operator,
+            )
+        )
+        self.last_hand = hand
+
+    def _press_button(self, hand: Hand, name: str, ticks: int = 3) -> None:
+        for _ in range(ticks):
+            js = self._next_joints()
+            setattr(hand, name, True)
+            self._publish(hand, js.stamp_ns, None)
+        setattr(hand, name, False)
+        js = self._next_joints()
+        self._publish(hand, js.stamp_ns, None)
+
+    def _wait_owner(self, client_id: str, timeout: float = 10.0) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            js = self._next_joints()
+            if self.last_hand is not None:
+                self._publish(self.last_hand, js.stamp_ns, None)
+            st = self.sub_status.drain()
+            if st is not None and st.owner == client_id:
+                return True
+        return False
+
+    def drive(self, plan: Generator, hand: Hand, style: Style) -> Outcome:
+        """Feed the plan one robot tick at a time (works in realtime and lockstep)."""
+        outcome = Outcome.FAILURE
+        while not self.stop_event.is_set():
+            js = self._next_joints()
+            try:
+                h = next(plan)
+            except StopIteration as done:
+                outcome = done.value or Outcome.FAILURE
+                break
+            self._publish(h, js.stamp_ns, style)
+        return outcome
+
+    def episode(self, style: Style | None = None, start_session: bool = True) -> Outcome:
+        """One teleop session: A to start, the PnR, A (success) or B (failure) to stop."""
+        style = style or Style.draw(self.rng)
+        self.sub_joints.drain()
+        hand = self._hand_now()
+        hand.engage = False
+        if start_session:
+            self._press_button(hand, "a")
+            if not self._wait_owner(self.s.teleop_id()):
+                raise RuntimeError("the teleop bridge did not get control")
+        hand.engage = True
+        outcome = self.drive(self.plan(hand, style), hand, style)
+        hand.engage = False
+        if start_session:
+            self._press_button(hand, "a" if outcome == Outcome.SUCCESS else "b")
+        return outcome
+
+    # ------------------------------------------------------------------ handover
+    def _on_handover(self, req: HandoverRequest, _k: str) -> None:
+        with self._handover_lock:
+            self._handover = req
+
+    def standby(self) -> None:
+        """Wait for handover requests and finish each task (runs until stopped)."""
+        print(f"operator for {self.rid} on standby", flush=True)
+        while not self.stop_event.is_set():
+            with self._handover_lock:
+                req, self._handover = self._handover, None
+            if req is None:
+                time.sleep(0.05)
+                continue
+            self.finish_handover(req)
+
+    def finish_handover(self, req: HandoverRequest) -> Outcome:
+        log.info("handover %s accepted (stage %s: %s)", req.handover_id, req.stage, req.why)
+        self.pub_handover.put(
+            HandoverResponse(
+                handover_id=req.handover_id,
+                operator=self.s.operator,
+                status=HandoverStatus.ACCEPTED,
+            )
+        )
+        self.sub_joints.drain()
+        hand = self._hand_now()
+        hand.engage = False
+        self._press_button(hand, "a")  # starts the intervention session (recorded)
+        self._wait_owner(self.s.teleop_id())
+        truth = self.truth()
+        bottle = self._bottle(truth)
+        if self._held(truth):
+            start = "place" if bottle.tilt_deg < 15 else "press"
+        else:
+            start = "pick"
+        style = Style.draw(self.rng)
+        hand.engage = True
+        outcome = self.drive(self.plan(hand, style, start), hand, style)
+        hand.engage = False
+        self._press_button(hand, "a" if outcome == Outcome.SUCCESS else "b")
+        self.pub_handover.put(
+            HandoverResponse(
+                handover_id=req.handover_id,
+                operator=self.s.operator,
+                status=HandoverStatus.FINISHED,
+                outcome=outcome,
+            )
+        )
+        log.info("handover %s finished: %s", req.handover_id, outcome)
+        return outcome
+
+    def close(self) -> None:
+        self.stop_event.set()
+        for c in (
+            self.pub_vr,
+            self.sub_truth,
+            self.sub_joints,
+            self.sub_status,
+            self.sub_handover,
+            self.pub_handover,
+        ):
+            c.close()
+        self.token.undeclare()
+        if self.own_session:
+            self.z.close()
+
+
+def _axis(quat) -> np.ndarray:
+    from services.teleop.bridge import quat_to_matrix
+
+    return quat_to_matrix(quat)[:, 2]
+
+
+def main() -> None:
+    import argparse
+    import signal
+
+    from services.fabric.cli import setup_logging
+
+    ap = argparse.ArgumentParser(
+        prog="python -m services.teleop.scripted",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--robot-id", default=None)
+    ap.add_argument("--connect", action="append", default=None, help="Zenoh endpoint")
+    ap.add_argument("--episodes", type=int, default=0, help="perform N episodes now")
+    ap.add_argument("--standby", action="store_true", help="wait for handover requests")
+    ap.add_argument("--seed", type=int, default=0, help="randomisation seed")
+    ap.add_argument("--log-level", default="info")
+    args = ap.parse_args()
+    over: dict = {"seed": args.seed}
+    if args.robot_id:
+        over["robot_id"] = args.robot_id
+    if args.connect:
+        over["zenoh"] = {"connect": args.connect}
+    settings = TeleopSettings.load(None, **over)
+    setup_logging(args.log_level)
+    op = ScriptedOperator(settings)
+    signal.signal(signal.SIGTERM, lambda *_: op.stop_event.set())
+    try:
+        for i in range(args.episodes):
+            outcome = op.episode()
+            print(f"episode {i}: {outcome.value}", flush=True)
+        if args.standby or not args.episodes:
+            op.standby()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        op.close()
+
+
+if __name__ == "__main__":
+    main()

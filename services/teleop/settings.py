@@ -1,0 +1,28 @@
+"""Settings of the VR teleop bridge and the scripted operator."""
+
+from __future__ import annotations
+
+from pydantic import Field
+from pydantic_settings import SettingsConfigDict
+
+from services.fabric.settings import ProcessSettings
+
+DEFAULT_TASK = "pick the fallen bottle, press it upright on the table edge, place it standing"
+
+
+class TeleopSettings(ProcessSettings):
+    model_config = SettingsConfigDict(env_prefix="PNR_TELEOP_", env_nested_delimiter="__")
+
+    client_id: str | None = Field(None, description="control client id (default teleop-RID)")
+    operator: str = "operator"
+    task: str = DEFAULT_TASK
+    max_tool_speed: float = Field(0.6, gt=0, description="m/s the tool may follow the VR hand")
+    max_tool_turn: float = Field(2.5, gt=0, description="rad/s the tool may turn")
+    vr_timeout_s: float = Field(0.3, gt=0, description="realtime: VR input older than this holds")
+    lockstep_vr_wait_s: float = Field(0.5, gt=0, description="lockstep: wait for the tick's VR")
+    release_on_stop: bool = True
+    scripted: bool = Field(False, description="also run the scripted operator on standby")
+    seed: int = 0
+
+    def teleop_id(self) -> str:
+        return self.client_id or f"teleop-{self.robot_id}"

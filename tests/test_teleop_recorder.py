@@ -1,0 +1,373 @@
+"""Teleop bridge, scripted operator and recorder as real processes over Zenoh."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+import schemas as s
+from recorder.inspect_file import inspect
+from recorder.mcap_io import read_messages
+from recorder.repair import repair
+from schemas import keys
+from services.fabric import TypedSubscriber, ZenohSettings, query
+from services.teleop.scripted import ScriptedOperator
+from services.teleop.settings import TeleopSettings
+from sim_robot.judge import StageJudge
+from tests.conftest import ROOT, spawn, stop
+
+RID = "ghost-01"
+INSPECT_S = float(os.environ.get("PNR_INSPECT_S", "60"))
+
+
+def start(router: str, *extra: str, clock: str = "lockstep", cameras: bool = True):
+    args = ["-m", "sim_robot", "--connect", router, "--clock", clock, "--scenario", "3"]
+    if not cameras:
+        args.append("--no-cameras")
+    sim = spawn(*args, *extra, ready="ready", timeout=90)
+    teleop = spawn("-m", "services.teleop", "--connect", router, ready="ready", timeout=60)
+    return [sim, teleop]
+
+
+def start_recorder(router: str, out: Path, *extra: str, **kw) -> subprocess.Popen:
+    return spawn(
+        "-m",
+        "recorder",
+        "record",
+        "--connect",
+        router,
+        "--out",
+        str(out),
+        *extra,
+        ready="ready",
+        timeout=60,
+        **kw,
+    )
+
+
+def operator(session, router: str, seed: int = 0) -> ScriptedOperator:
+    return ScriptedOperator(
+        TeleopSettings(zenoh=ZenohSettings(connect=[router]), seed=seed, operator="scripted"),
+        session,
+    )
+
+
+def validate_file(path: Path, per_channel: int = 40) -> dict[str, int]:
+    """Open with the official reader; every sampled message validates against its schema."""
+    counts: dict[str, int] = defaultdict(int)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count > 0
+        validators = {}
+        for schema, channel, message in reader.iter_messages():
+            counts[channel.topic] += 1
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            if channel.topic.endswith(("camera/gripper", "camera/head")):
+                assert schema.name == "foxglove.CompressedImage"
+            if counts[channel.topic] <= per_channel:
+                v = validators.setdefault(
+                    schema.id, jsonschema.Draft202012Validator(json.loads(schema.data))
+                )
+                v.validate(json.loads(message.data))
+    return counts
+
+
+def test_scripted_teleop_episode_is_recorded_and_succeeds(router, session, tmp_path):
+    procs = start(router)
+    rec = start_recorder(router, tmp_path)
+    op = operator(session, router)
+    try:
+        outcome = op.episode()
+        time.sleep(1.5)
+    finally:
+        op.close()
+        stop(rec)
+        for p in procs:
+            stop(p)
+    assert outcome == s.Outcome.SUCCESS
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert len(files) == 1
+    counts = validate_file(files[0])
+    for key in ("state/joints", "state/wrench", "camera/gripper", "camera/head", "cmd/joints"):
+        assert counts[f"robot/{RID}/{key}"] > 100, key
+    assert counts[f"teleop/{RID}/vr"] > 100 and counts[f"teleop/{RID}/session"] == 2
+    meta = {}
+    with open(files[0], "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    ep = meta["episode"]
+    assert ep["outcome"] == "success" and ep["operator"] == "scripted"
+    assert json.loads(ep["bottle_kinds"])[0] and ep["scenario_seed"] == "3"
+    assert ep["software_version"] and ep["task"]
+    # the recorded truth agrees with the operator: every stage reached
+    judge = StageJudge()
+    commands = 0
+    for r in read_messages(files[0]):
+        if r.key.endswith("sim/truth"):
+            judge.update(s.decode(s.SimTruth, r.data))
+        elif r.key.endswith("cmd/joints"):
+            cmd = s.decode(s.JointCommand, r.data)
+            assert cmd.source == s.CommandSource.TELEOP and cmd.sender == f"teleop-{RID}"
+            commands += 1
+    assert judge.result.success, judge.result.as_dict()
+    assert commands > 100
+
+
+def test_operator_finishes_a_half_done_task_on_handover(router, session):
+    procs = start(router, cameras=False)
+    op = operator(session, router, seed=3)
+    try:
+        # a "policy" that picked the bottle and stopped: the operator's own pick, interrupted
+        op.sub_joints.drain()
+        hand = op._hand_now()
+        op._press_button(hand, "a")
+        assert op._wait_owner(f"teleop-{RID}")
+        from services.teleop.scripted import Style
+
+        style = Style.draw(op.rng)
+        plan = op.plan(hand, style)
+        for _ in range(int(5.5 / 0.02)):  # approach, grasp and lift, not more
+            js = op._next_joints()
+            op._publish(next(plan), js.stamp_ns, style)
+        op._press_button(hand, "b")
+        truth = op.truth()
+        assert op._held(truth), "setup: the bottle should be held"
+        responses = TypedSubscriber(
+            session, keys.handover_response(RID), s.HandoverResponse, handler="queue"
+        )
+        req = s.HandoverRequest(
+            handover_id="h-1",
+            recovery_id="r-1",
+            robot_id=RID,
+            why="press: no progress",
+            stage=s.Stage.PRESS,
+        )
+        assert op.finish_handover(req) == s.Outcome.SUCCESS
+        got = [responses.recv(timeout=2.0) for _ in range(2)]
+        assert [g[0].status for g in got if g] == [
+            s.HandoverStatus.ACCEPTED,
+            s.HandoverStatus.FINISHED,
+        ]
+        final = op.truth()
+        assert next(o for o in final.objects if o.name == "bottle_0").tilt_deg < 10
+    finally:
+        op.close()
+        for p in procs:
+            stop(p)
+
+
+def test_teleop_commands_only_with_control(router, session):
+    procs = start(router, clock="realtime", cameras=False)
+    try:
+        cmds = TypedSubscriber(session, keys.cmd_joints(RID), s.JointCommand, handler="queue")
+        op = operator(session, router)
+        hand = op._hand_now()
+        hand.engage = True
+        for _ in range(50):  # engaged VR input, but nobody gave teleop control
+            js = op._next_joints()
+            op._publish(hand, js.stamp_ns, None)
+        assert cmds.recv(timeout=0.5) is None
+        req = s.ControlRequest(action="claim", client_id=f"teleop-{RID}", source="teleop")
+        assert query(session, keys.control(RID), req, s.ControlReply, timeout=5).ok
+        for _ in range(25):
+            js = op._next_joints()
+            op._publish(hand, js.stamp_ns, None)
+        got = cmds.recv(timeout=2.0)
+        assert got is not None and got[0].sender == f"teleop-{RID}"
+        op.close()
+    finally:
+        for p in procs:
+            stop(p)
+
+
+@pytest.fixture(scope="module")
+def shared_router():
+    from tests.conftest import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = spawn("-m", "deploy", "router", "--listen", endpoint, ready="ready")
+    yield endpoint
+    stop(proc)
+
+
+@pytest.fixture(scope="module")
+def realtime_episode(shared_router, tmp_path_factory):
+    """A realtime episode with every camera, recorded with --duration (shared by two tests)."""
+    router = shared_router
+    out = tmp_path_factory.mktemp("rt")
+    procs = start(router, clock="realtime")
+    try:
+        rec = spawn(
+            "-m",
+            "recorder",
+            "record",
+            "--connect",
+            router,
+            "--out",
+            str(out),
+            "--duration",
+            str(INSPECT_S),
+            ready="ready",
+            timeout=60,
+        )
+        rec.wait(timeout=INSPECT_S + 60)
+        assert rec.returncode == 0
+    finally:
+        for p in procs:
+            stop(p)
+    files = sorted(out.glob("*.mcap"))
+    assert len(files) == 1
+    return files[0]
+
+
+def test_inspect_shows_nominal_rates_and_no_drops(realtime_episode):
+    channels, meta = inspect(realtime_episode)
+    nominal = {
+        "state/joints": 50,
+        "state/wrench": 40,
+        "camera/gripper": 30,
+        "camera/head": 10,
+        "sim/truth": 10,
+    }
+    for key, hz in nominal.items():
+        ch = channels[f"robot/{RID}/{key}"]
+        assert ch.rate_hz == pytest.approx(hz, rel=0.03), (key, ch.rate_hz)
+        assert ch.drops == 0, key
+        assert ch.count >= hz * INSPECT_S * 0.97
+    assert meta["episode"]["stop_reason"] == "recorder stopped"
+    out = subprocess.run(
+        [sys.executable, "-m", "recorder", "inspect", str(realtime_episode)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0 and "state/joints" in out.stdout
+
+
+def test_play_reproduces_counts_and_timing(realtime_episode, shared_router):
+    from services.fabric import open_session
+
+    router = shared_router
+    session = open_session(ZenohSettings(connect=[router]))
+    recorded = defaultdict(list)
+    for r in read_messages(realtime_episode):
+        recorded[r.key].append(r.log_ns / 1e9)
+    arrivals = defaultdict(list)
+    subs = [
+        session.declare_subscriber(
+            f"{p}/{RID}/**", lambda smp: arrivals[str(smp.key_expr)].append(time.monotonic())
+        )
+        for p in ("robot", "teleop")
+    ]
+    out = subprocess.run(
+        [sys.executable, "-m", "recorder", "play", str(realtime_episode), "--connect", router],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=INSPECT_S + 60,
+    )
+    assert out.returncode == 0, out.stderr
+    time.sleep(0.5)
+    for sub in subs:
+        sub.undeclare()
+    session.close()
+    for key, times in recorded.items():
+        assert len(arrivals[key]) == len(times), key
+        if len(times) > 10:
+            err = np.abs(np.diff(arrivals[key]) - np.diff(times)) * 1e3
+            assert np.percentile(err, 99) < 5.0, (key, np.percentile(err, 99))
+
+
+def test_sigkill_loses_at_most_a_second_and_repair_recovers(router, session, tmp_path):
+    procs = start(router, clock="realtime")
+    try:
+        rec = start_recorder(router, tmp_path, "--duration", "60")
+        time.sleep(6.0)
+        killed_at = time.time_ns()
+        os.kill(rec.pid, signal.SIGKILL)
+        rec.wait()
+    finally:
+        for p in procs:
+            stop(p)
+    (path,) = tmp_path.glob("*.mcap")
+    with pytest.raises(Exception):  # noqa: B017 - the raw file has no summary: not readable
+        list(read_messages(path))
+    fixed, kept, status = repair(path)
+    assert status.startswith("truncated") and kept > 0
+    counts = validate_file(fixed)
+    last_joint = max(r.log_ns for r in read_messages(fixed) if r.key.endswith("state/joints"))
+    assert (killed_at - last_joint) / 1e9 <= 1.0
+    assert counts[f"robot/{RID}/state/joints"] >= 50 * 4.5
+    channels, meta = inspect(fixed)
+    assert "repair" in meta and channels[f"robot/{RID}/state/joints"].drops == 0
+
+
+def test_unwritable_output_and_full_disk(router, tmp_path):
+    bad = tmp_path / "file"
+    bad.write_text("not a folder")
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "recorder",
+            "record",
+            "--out",
+            str(bad / "x"),
+            "--connect",
+            router,
+            "--duration",
+            "1",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode != 0 and "cannot create output folder" in (out.stderr + out.stdout)
+    procs = start(router, clock="realtime")
+    try:
+        limit = 3_000_000  # bytes: a 'disk' that fills within seconds at full sensor rates
+
+        def cap():
+            resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+        rec = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "recorder",
+                "record",
+                "--connect",
+                router,
+                "--out",
+                str(tmp_path / "full"),
+                "--duration",
+                "20",
+            ],
+            cwd=ROOT,
+            preexec_fn=cap,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        _, err = rec.communicate(timeout=90)
+    finally:
+        for p in procs:
+            stop(p)
+    assert rec.returncode == 1
+    assert "write failed" in err or "flush failed" in err
+    (path,) = (tmp_path / "full").glob("*.mcap")
+    fixed, kept, _ = repair(path)
+    assert kept > 100
+    validate_file(fixed)
