@@ -43,7 +43,7 @@ from services.fabric import (
 )
 from sim_robot.physics import SUBSTEPS, TICK_S, TIMESTEP, GhostSim
 from sim_robot.render import CameraWorker
-from sim_robot.safety import CommandGate, rate_limit
+from sim_robot.safety import FINGERS, CommandGate, rate_limit
 from sim_robot.scenario import generate
 from sim_robot.settings import SimRobotSettings
 from sim_robot.truth import truth_of
@@ -104,11 +104,16 @@ class RobotNode:
         self.session = open_session(settings.zenoh)
         z = self.session
         rid = self.rid
-        # State streams get their own high-priority queues: image traffic through the
-        # router must never delay or drop them (measured: 1 in 30,000 dropped otherwise).
+        # State streams get their own high-priority queues and are never dropped for
+        # congestion: image traffic through the router must not delay or drop them
+        # (measured: 1 in 30,000 joint states dropped otherwise). Images may drop.
         hi = zenoh.Priority.INTERACTIVE_HIGH
-        self.pub_joints = TypedPublisher(z, keys.joints(rid), JointState, express=True, priority=hi)
-        self.pub_wrench = TypedPublisher(z, keys.wrench(rid), Wrench, express=True, priority=hi)
+        self.pub_joints = TypedPublisher(
+            z, keys.joints(rid), JointState, express=True, priority=hi, drop_when_congested=False
+        )
+        self.pub_wrench = TypedPublisher(
+            z, keys.wrench(rid), Wrench, express=True, priority=hi, drop_when_congested=False
+        )
         self.pub_status = TypedPublisher(
             z, keys.status(rid), RobotStatus, priority=hi, drop_when_congested=False
         )
@@ -258,9 +263,11 @@ class RobotNode:
                 self.hold_target = None
                 self._set_mode(RobotMode.COMMANDED)
                 return
-        # hold: the position when the hold began
+        # hold: the arm where it is when the hold began; the fingers keep their last
+        # target, so a held bottle stays squeezed instead of slipping out
         if self.hold_target is None:
             self.hold_target = measured.copy()
+            self.hold_target[FINGERS] = self.sim.targets[FINGERS]
             self.sim.set_targets(self.hold_target)
         self._set_mode(RobotMode.IDLE if owner is None else RobotMode.HOLDING)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,7 +92,13 @@ def _worker(conn, stream: str, xml: str, endpoint_cfg: dict, key: str, quality: 
 
 
 class CameraWorker:
-    """One camera stream's render process; at most one frame in flight."""
+    """One camera stream's render process, with up to MAX_IN_FLIGHT frames queued.
+
+    A short queue absorbs a slow frame (CPU contention) without skipping; a frame
+    that would exceed it is skipped and counted, so the sim never falls behind.
+    """
+
+    MAX_IN_FLIGHT = 3
 
     def __init__(self, stream: str, xml: str, zenoh_cfg: dict, key: str, quality: int = 85):
         ctx = mp.get_context("spawn")
@@ -104,32 +111,37 @@ class CameraWorker:
             daemon=True,
         )
         self.proc.start()
-        self.busy = False
+        self.in_flight = 0
         self.rendered = 0
         self.skipped = 0
         if not self.conn.poll(60):
             raise RuntimeError(f"camera worker {stream} did not start")
         self.conn.recv()
 
+    @property
+    def busy(self) -> bool:
+        return self.in_flight > 0
+
     def poll(self) -> None:
-        while self.busy and self.conn.poll():
+        while self.in_flight and self.conn.poll():
             if self.conn.recv()[0] == "done":
-                self.busy = False
+                self.in_flight -= 1
                 self.rendered += 1
 
     def submit(self, stamp_ns: int, qpos: np.ndarray) -> bool:
-        """Queue a frame; False (and counted) if the previous one is still rendering."""
+        """Queue a frame; False (and counted) if the queue is full."""
         self.poll()
-        if self.busy:
+        if self.in_flight >= self.MAX_IN_FLIGHT:
             self.skipped += 1
             return False
         self.conn.send(("render", stamp_ns, qpos))
-        self.busy = True
+        self.in_flight += 1
         return True
 
     def wait(self, timeout: float = 10.0) -> None:
-        """Block until the frame in flight is published (lockstep)."""
-        if self.busy and self.conn.poll(timeout):
+        """Block until every queued frame is published (lockstep)."""
+        end = time.monotonic() + timeout
+        while self.in_flight and self.conn.poll(max(0.0, end - time.monotonic())):
             self.poll()
 
     def load(self, xml: str) -> None:

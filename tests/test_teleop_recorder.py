@@ -287,6 +287,12 @@ def test_play_reproduces_counts_and_timing(realtime_episode, shared_router):
         assert len(arrivals[key]) == len(times), key
         if len(times) > 10:
             err = np.abs(np.diff(arrivals[key]) - np.diff(times)) * 1e3
+            print(
+                "PLAY",
+                key,
+                round(float(np.percentile(err, 99)), 2),
+                round(float(np.percentile(err, 50)), 3),
+            )
             assert np.percentile(err, 99) < 5.0, (key, np.percentile(err, 99))
 
 

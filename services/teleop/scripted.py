@@ -216,10 +216,14 @@ class ScriptedOperator:
 
     # ------------------------------------------------------------------ driving
     def _hand_now(self) -> Hand:
+        """Where the hand is now; a hand that holds the bottle keeps squeezing it."""
         js = self._next_joints()
         pos, rot = self.ik.tool_pose(np.array(js.position))
         yaw = float(np.arctan2(-rot[0, 1], rot[1, 1]))
         trigger = float(np.clip(1.0 - js.position[8] / 0.045, 0.0, 1.0))
+        truth = self.sub_truth.drain()
+        if truth is not None and self._held(truth):
+            trigger = 1.0  # fingers stalled on the bottle: the grip is a full trigger
         return Hand(pos=pos, yaw=yaw, trigger=trigger)
 
     def _next_joints(self, timeout: float = 5.0) -> JointState:
