@@ -38,14 +38,10 @@ def rewrite(records, ours: bool) -> float:
     models = {r.key: keys.topic_for_key(r.key, RID).model for r in records}
     t = time.perf_counter()
     if ours:
-        w = EpisodeWriter.__new__(EpisodeWriter)
-        w.path, w.file = Path("mem"), buf
-        w.writer = Writer(buf, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
-        w.writer.start(profile="", library="bench")
-        w._schemas, w._channels, w._seq, w.messages, w.bytes, w.closed = {}, {}, {}, 0, 0, False
+        w = EpisodeWriter(buf, chunk_size=256 * 1024)
         for r in records:
             w.add(r.key, models[r.key], r.data, r.log_ns, r.pub_ns)
-        w.writer.finish()
+        w.writer.finish()  # finish() would also close the in-memory buffer
     else:
         w = Writer(buf, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
         w.start(profile="", library="bench")

@@ -38,12 +38,13 @@ def record(
     from recorder.record import Recorder
     from recorder.settings import RecorderSettings
 
-    over = {
-        k: v
-        for k, v in {"out": out, "robot_id": robot_id, "duration_s": duration}.items()
-        if v is not None
-    }
-    s = RecorderSettings.load(config, **over, **zenoh_overrides(connect, listen, mode))
+    s = RecorderSettings.load(  # None means "not given": load() skips it
+        config,
+        out=out,
+        robot_id=robot_id,
+        duration_s=duration,
+        **zenoh_overrides(connect, listen, mode),
+    )
     setup_logging(s.log_level)
     rec = Recorder(s)
     for sig in (signal.SIGINT, signal.SIGTERM):

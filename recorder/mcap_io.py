@@ -27,9 +27,13 @@ LIBRARY = "pnr-recorder"
 
 
 class EpisodeWriter:
-    def __init__(self, path: Path, chunk_size: int = 256 * 1024):
-        self.path = path
-        self.file: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in finish()
+    def __init__(self, path: Path | IO[bytes], chunk_size: int = 256 * 1024):
+        """`path` is a file to create, or an open binary stream (benchmarks, tests)."""
+        if isinstance(path, Path):
+            self.path = path
+            self.file: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in finish()
+        else:
+            self.path, self.file = Path("<stream>"), path
         self.writer = Writer(self.file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self.writer.start(profile=PROFILE, library=LIBRARY)
         self._schemas: dict[str, int] = {}

@@ -41,19 +41,16 @@ def main(
     from sim_robot.node import RobotNode
     from sim_robot.settings import SimRobotSettings
 
-    overrides = {
-        k: v
-        for k, v in {
-            "robot_id": robot_id,
-            "clock": clock,
-            "scenario_seed": scenario,
-            "split": split,
-            "cameras": cameras,
-            "log_level": log_level,
-        }.items()
-        if v is not None
-    }
-    settings = SimRobotSettings.load(config, **overrides, **zenoh_overrides(connect, listen, mode))
+    settings = SimRobotSettings.load(  # None means "not given": load() skips it
+        config,
+        robot_id=robot_id,
+        clock=clock,
+        scenario_seed=scenario,
+        split=split,
+        cameras=cameras,
+        log_level=log_level,
+        **zenoh_overrides(connect, listen, mode),
+    )
     setup_logging(settings.log_level)
     node = RobotNode(settings)
     for sig in (signal.SIGINT, signal.SIGTERM):

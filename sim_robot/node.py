@@ -93,7 +93,6 @@ class RobotNode:
         self.faults: list[str] = []
         self.mode = RobotMode.IDLE
         self.tick = 0
-        self.late_ticks = 0
         self.hold_target: np.ndarray | None = None
         self._seen_decode_rejects = 0
         self._lateness: list[float] = []
@@ -284,7 +283,6 @@ class RobotNode:
             while not (self.latest_cmd is not None and self.latest_cmd.tick == self.tick):
                 remaining = end - time.monotonic()
                 if remaining <= 0 or self.stop_event.is_set():
-                    self.late_ticks += 1
                     break
                 self._cmd_ready.wait(remaining)
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -22,12 +21,6 @@ STREAMS = {
     "head": ("head_left", "head_right"),  # stitched side by side into one panorama
 }
 HEIGHT, WIDTH = 480, 640
-
-
-@dataclass
-class RenderJob:
-    stamp_ns: int
-    qpos: np.ndarray
 
 
 def _worker(conn, stream: str, xml: str, endpoint_cfg: dict, key: str, quality: int) -> None:
@@ -117,10 +110,6 @@ class CameraWorker:
         if not self.conn.poll(60):
             raise RuntimeError(f"camera worker {stream} did not start")
         self.conn.recv()
-
-    @property
-    def busy(self) -> bool:
-        return self.in_flight > 0
 
     def poll(self) -> None:
         while self.in_flight and self.conn.poll():

@@ -58,13 +58,17 @@ def stop(proc: subprocess.Popen[str], timeout: float = 10.0) -> int | None:
     return proc.returncode
 
 
-@pytest.fixture
-def router() -> Iterator[str]:
+def router_process() -> Iterator[str]:
     """A real `python -m deploy router` on a free port; yields its endpoint."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     proc = spawn("-m", "deploy", "router", "--listen", endpoint, ready="ready")
     yield endpoint
     stop(proc)
+
+
+@pytest.fixture
+def router() -> Iterator[str]:
+    yield from router_process()
 
 
 @pytest.fixture

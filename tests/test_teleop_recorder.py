@@ -26,7 +26,7 @@ from services.fabric import TypedSubscriber, ZenohSettings, query
 from services.teleop.scripted import ScriptedOperator
 from services.teleop.settings import TeleopSettings
 from sim_robot.judge import StageJudge
-from tests.conftest import ROOT, spawn, stop
+from tests.conftest import ROOT, router_process, spawn, stop
 
 RID = "ghost-01"
 INSPECT_S = float(os.environ.get("PNR_INSPECT_S", "60"))
@@ -194,12 +194,7 @@ def test_teleop_commands_only_with_control(router, session):
 
 @pytest.fixture(scope="module")
 def shared_router():
-    from tests.conftest import free_port
-
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = spawn("-m", "deploy", "router", "--listen", endpoint, ready="ready")
-    yield endpoint
-    stop(proc)
+    yield from router_process()
 
 
 @pytest.fixture(scope="module")
@@ -209,19 +204,7 @@ def realtime_episode(shared_router, tmp_path_factory):
     out = tmp_path_factory.mktemp("rt")
     procs = start(router, clock="realtime")
     try:
-        rec = spawn(
-            "-m",
-            "recorder",
-            "record",
-            "--connect",
-            router,
-            "--out",
-            str(out),
-            "--duration",
-            str(INSPECT_S),
-            ready="ready",
-            timeout=60,
-        )
+        rec = start_recorder(router, out, "--duration", str(INSPECT_S))
         rec.wait(timeout=INSPECT_S + 60)
         assert rec.returncode == 0
     finally:

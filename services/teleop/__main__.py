@@ -41,14 +41,14 @@ def main(
     from services.teleop.bridge import TeleopBridge
     from services.teleop.settings import TeleopSettings
 
-    over = {
-        k: v
-        for k, v in {"robot_id": robot_id, "operator": operator, "log_level": log_level}.items()
-        if v is not None
-    }
-    if scripted:
-        over["scripted"] = True
-    s = TeleopSettings.load(config, **over, **zenoh_overrides(connect, listen, mode))
+    s = TeleopSettings.load(  # None means "not given": load() skips it
+        config,
+        robot_id=robot_id,
+        operator=operator,
+        log_level=log_level,
+        scripted=True if scripted else None,
+        **zenoh_overrides(connect, listen, mode),
+    )
     setup_logging(s.log_level)
     bridge = TeleopBridge(s)
     op = None
