@@ -137,17 +137,87 @@ def collect(
 
 
 @app.command()
-def convert() -> None:
-    """MCAP episodes to LeRobotDataset (not built yet: issue 5)."""
-    typer.echo("recorder convert: not built yet (issue 5)", err=True)
-    raise typer.Exit(2)
+def convert(
+    episodes: Annotated[list[Path], typer.Argument(help="Episode MCAP files.")],
+    out: Annotated[Path, typer.Option(help="Dataset folder (created, or appended to).")],
+    repo_id: Annotated[str, typer.Option(help="Dataset name, e.g. local/pnr.")] = "local/pnr",
+    layout: Annotated[
+        str, typer.Option(help="ftact (joints+F/T state), act (joints only) or ftact_env.")
+    ] = "ftact",
+    image_size: Annotated[
+        str, typer.Option(help="HxW of both cameras; 480x640 is the paper's.")
+    ] = "480x640",
+    max_gap_ms: Annotated[
+        float, typer.Option(help="Skip an episode when a stream is silent longer than this.")
+    ] = 250.0,
+    codec: Annotated[str, typer.Option(help="Video codec: h264, hevc or libsvtav1.")] = "h264",
+    crf: Annotated[int, typer.Option(help="Video quality (lower is better, larger).")] = 23,
+    gop: Annotated[int, typer.Option(help="Keyframe interval (2: fast random access).")] = 2,
+    robot_id: RobotIdOpt = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
+) -> None:
+    """Convert MCAP episodes to a LeRobotDataset v3.0 at 50 fps (zero-order hold).
+
+    Appends to an existing dataset; files already in it (same sha256) are skipped,
+    so rerunning an interrupted conversion resumes it without duplicates.
+    """
+    from recorder.convert import LAYOUTS, ConvertOptions, parse_image_size, print_report
+    from recorder.convert import convert as do_convert
+
+    if layout not in LAYOUTS:
+        raise typer.BadParameter(f"--layout must be one of {', '.join(LAYOUTS)}")
+    if codec not in ("h264", "hevc", "libsvtav1"):
+        raise typer.BadParameter("--codec must be h264, hevc or libsvtav1")
+    try:
+        size = parse_image_size(image_size)
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from None
+    setup_logging("warning")
+    opts = ConvertOptions(
+        out=out,
+        repo_id=repo_id,
+        layout=layout,
+        image_size=size,
+        max_gap_ms=max_gap_ms,
+        vcodec=codec,
+        crf=crf,
+        gop=gop,
+        robot_id=robot_id,
+        progress=progress,
+    )
+    try:
+        report = do_convert(episodes, opts)
+    except ValueError as err:  # an existing folder that does not fit this conversion
+        typer.echo(f"recorder convert: {err}", err=True)
+        raise typer.Exit(2) from None
+    print_report(report)
+    if report.interrupted:
+        raise typer.Exit(130)
+    if (
+        report.skipped
+        and not report.converted
+        and not any(r.status == "already" for r in report.results)
+    ):
+        raise typer.Exit(1)
 
 
 @app.command()
-def plot() -> None:
-    """F/T analysis plot of an episode (not built yet: issue 5)."""
-    typer.echo("recorder plot: not built yet (issue 5)", err=True)
-    raise typer.Exit(2)
+def plot(
+    episode: Path,
+    out: Annotated[Path, typer.Option(help="PNG file to write.")] = Path("ft.png"),
+    all_axes: Annotated[bool, typer.Option("--all-axes", help="Plot all six axes.")] = False,
+) -> None:
+    """F/T analysis plot: force x, torque y and z with the stage phases shaded."""
+    from recorder.align import EpisodeError
+    from recorder.plot import plot_episode
+
+    if not episode.is_file():
+        raise typer.BadParameter(f"no such file: {episode}")
+    try:
+        typer.echo(plot_episode(episode, out, all_axes))
+    except EpisodeError as err:
+        typer.echo(f"cannot plot {episode}: {err}", err=True)
+        raise typer.Exit(1) from None
 
 
 if __name__ == "__main__":

@@ -165,7 +165,9 @@ def test_only_the_owner_moves_the_robot(client):
     target[1] += 0.2
     client.stream(target, 0.6, sender="intruder")
     now = np.array(client.latest_joints().position)
-    assert np.max(np.abs(now - start)) < 2e-3
+    # The commanded joint stays put; the others may still settle by a few mrad after start.
+    assert abs(now[1] - start[1]) < 1e-3
+    assert np.max(np.abs(now - start)) < 1e-2
     st = client.last_status()
     assert st.rejected_commands >= 10
     assert "not the control owner" in (st.last_reject_reason or "")

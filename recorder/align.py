@@ -1,0 +1,166 @@
+"""Episode MCAP -> per-tick zero-order-hold view: what the policy saw at each tick.
+
+Ticks are the robot's 50 Hz control ticks, opened by its JointState messages. At
+each tick every other stream contributes its latest sample whose source stamp is
+at or before the tick's stamp, never a later one (a sample stamped 1 ms after a
+tick first shows at the next tick). The action at a tick is the joint command the
+robot applied until the next tick: the last command stamped before the next tick.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import schemas as s
+from recorder.mcap_io import read_messages, read_metadata
+from schemas import keys
+
+TICK_NS = 20_000_000
+CAMERAS = ("head", "gripper")
+
+
+class EpisodeError(Exception):
+    """The episode cannot be converted; the message says why."""
+
+
+@dataclass
+class Stream:
+    """One stream's samples sorted by source stamp."""
+
+    stamps: np.ndarray  # int64 ns
+    values: list
+
+    def zoh(self, ticks: np.ndarray) -> np.ndarray:
+        """Index of the latest sample stamped at or before each tick (-1 if none)."""
+        return np.searchsorted(self.stamps, ticks, side="right") - 1
+
+    def max_gap_ns(self, start: int, end: int) -> int:
+        inside = self.stamps[(self.stamps >= start) & (self.stamps <= end)]
+        edges = np.concatenate([[start], inside, [end]])
+        return int(np.max(np.diff(edges))) if len(edges) > 1 else 0
+
+
+@dataclass
+class Episode:
+    path: Path
+    metadata: dict[str, str]
+    joints: Stream  # JointState
+    wrench: Stream  # Wrench
+    commands: Stream  # JointCommand
+    images: dict[str, Stream]  # camera -> CompressedImage
+    truth: Stream  # SimTruth (may be empty: real robots have none)
+    task: str
+
+
+@dataclass
+class Aligned:
+    """Index arrays into an Episode's streams, one entry per kept tick."""
+
+    ticks: np.ndarray  # int64 ns, the JointState stamps
+    joints: np.ndarray
+    wrench: np.ndarray
+    images: dict[str, np.ndarray]
+    action: np.ndarray  # index into commands: the command applied during the tick
+    truth: np.ndarray
+    trimmed: dict[str, int] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.ticks)
+
+
+def load_episode(path: Path, robot_id: str | None = None) -> Episode:
+    """Read an episode file; EpisodeError if it is unreadable or not one robot's episode."""
+    try:
+        meta_all = read_metadata(path)
+    except Exception as err:  # noqa: BLE001 - truncated or not an MCAP at all
+        raise EpisodeError(
+            f"unreadable MCAP ({type(err).__name__}: {err}); try `recorder repair`"
+        ) from None
+    meta = {**meta_all.get("episode_start", {}), **meta_all.get("episode", {})}
+    rid = robot_id or meta.get("robot_id") or s.keys.DEFAULT_ROBOT_ID
+    want = {
+        keys.joints(rid): ("joints", s.JointState),
+        keys.wrench(rid): ("wrench", s.Wrench),
+        keys.cmd_joints(rid): ("commands", s.JointCommand),
+        keys.camera_head(rid): ("head", s.CompressedImage),
+        keys.camera_gripper(rid): ("gripper", s.CompressedImage),
+        keys.sim_truth(rid): ("truth", s.SimTruth),
+    }
+    raw: dict[str, list[tuple[int, object]]] = {name: [] for name, _ in want.values()}
+    try:
+        for rec in read_messages(path):
+            hit = want.get(rec.key)
+            if hit is None:
+                continue
+            name, model = hit
+            try:
+                msg = s.decode(model, rec.data)
+            except s.DecodeError:
+                continue  # the recorder only writes valid messages; skip any that are not
+            raw[name].append((msg.stamp_ns, msg))
+    except Exception as err:  # noqa: BLE001 - corrupt chunk, truncated file
+        raise EpisodeError(
+            f"corrupt MCAP ({type(err).__name__}: {err}); try `recorder repair`"
+        ) from None
+
+    def stream(name: str) -> Stream:
+        items = sorted(raw[name], key=lambda x: x[0])
+        return Stream(np.array([t for t, _ in items], dtype=np.int64), [m for _, m in items])
+
+    return Episode(
+        path=path,
+        metadata=meta,
+        joints=stream("joints"),
+        wrench=stream("wrench"),
+        commands=stream("commands"),
+        images={c: stream(c) for c in CAMERAS},
+        truth=stream("truth"),
+        task=meta.get("task") or "pick the fallen bottle, press it upright, place it standing",
+    )
+
+
+def align(ep: Episode, max_gap_ms: float = 250.0) -> Aligned:
+    """Zero-order-hold indices for every kept tick; EpisodeError if a stream is missing."""
+    required = {
+        "joints": ep.joints,
+        "wrench": ep.wrench,
+        "commands": ep.commands,
+        **{f"camera {c}": ep.images[c] for c in CAMERAS},
+    }
+    for name, st in required.items():
+        if len(st.stamps) == 0:
+            raise EpisodeError(f"no {name} messages")
+    ticks = ep.joints.stamps
+    idx = {name: st.zoh(ticks) for name, st in required.items()}
+    # Action of tick k: the last command stamped before tick k+1 opened.
+    nxt = np.append(ticks[1:], ticks[-1] + TICK_NS)
+    action = np.searchsorted(ep.commands.stamps, nxt, side="left") - 1
+    have_all = np.all([i >= 0 for n, i in idx.items() if n != "commands"], axis=0)
+    answered = (action >= 0) & (ep.commands.stamps[np.maximum(action, 0)] >= ticks)
+    first = int(np.argmax(have_all & answered)) if np.any(have_all & answered) else None
+    if first is None:
+        raise EpisodeError("no tick has every stream and a command")
+    last = len(ticks) - 1 - int(np.argmax(answered[::-1]))
+    if last < first:
+        raise EpisodeError("no commanded ticks")
+    start, end = int(ticks[first]), int(ticks[last])
+    limit = int(max_gap_ms * 1e6)
+    for name, st in required.items():
+        gap = st.max_gap_ns(start, end)
+        if gap > limit:
+            raise EpisodeError(
+                f"{name} missing for {gap / 1e6:.0f} ms (tolerance {max_gap_ms:.0f})"
+            )
+    keep = slice(first, last + 1)
+    return Aligned(
+        ticks=ticks[keep],
+        joints=np.arange(len(ticks))[keep],
+        wrench=idx["wrench"][keep],
+        images={c: idx[f"camera {c}"][keep] for c in CAMERAS},
+        action=action[keep],
+        truth=ep.truth.zoh(ticks[keep]) if len(ep.truth.stamps) else np.full(last + 1 - first, -1),
+        trimmed={"head": first, "tail": len(ticks) - 1 - last},
+    )

@@ -1,0 +1,175 @@
+"""MCAP -> LeRobotDataset: exact zero-order hold, determinism, bad inputs, append, resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from recorder.convert import EPISODES_FILE, ConvertOptions, convert
+from tests import synthetic_episode as syn
+from tests.conftest import ROOT
+
+SMALL = (32, 32)
+
+
+def _load(root: Path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset("local/pnr", root=root)
+
+
+def _gray(img) -> int:
+    """Nearest synthetic gray level of a decoded video frame (CHW float in [0, 1])."""
+    mean = float(img.float().mean()) * 255
+    return int(syn.LEVELS[np.argmin(np.abs(syn.LEVELS - mean))])
+
+
+def _opts(out: Path, **kw) -> ConvertOptions:
+    return ConvertOptions(out=out, image_size=SMALL, progress=False, **kw)
+
+
+def _parquet(root: Path):
+    files = sorted((root / "data").rglob("*.parquet"))
+    return [pq.read_table(f) for f in files]
+
+
+def test_every_frame_is_the_zero_order_hold_sample(tmp_path):
+    src = syn.write_episode(tmp_path / "ep.mcap", seconds=2.0, late_wrench_ms=1.0)
+    report = convert([src], _opts(tmp_path / "ds"))
+    assert [r.status for r in report.results] == ["converted"]
+    ds = _load(tmp_path / "ds")
+    ticks = syn.stamps(50, 2.0)
+    wrench = np.sort(np.append(syn.stamps(40, 2.0), syn.T0 + 200 * syn.MS + syn.MS))
+    grip, head = syn.stamps(30, 2.0), syn.stamps(10, 2.0)
+    assert len(ds) == len(ticks)
+    for k, tick in enumerate(ticks):
+        item = ds[k]
+        state = item["observation.state"].numpy()
+        np.testing.assert_array_equal(state[:10], np.float32(syn.joint_value(int(tick))))
+        f, tq = syn.wrench_value(int(wrench[syn.expected_index(wrench, tick)]))
+        np.testing.assert_array_equal(state[10:], np.float32(f + tq))
+        np.testing.assert_array_equal(
+            item["action"].numpy(), np.float32(syn.command_value(int(tick)))
+        )
+        assert _gray(item["observation.images.gripper"]) == syn.level_of(
+            syn.expected_index(grip, tick)
+        ), k
+        assert _gray(item["observation.images.head"]) == syn.level_of(
+            syn.expected_index(head, tick)
+        ), k
+    # The sample stamped 1 ms after tick 10 is not visible at tick 10, only at tick 11.
+    late = syn.wrench_value(int(syn.T0 + 201 * syn.MS))
+    on_time = syn.wrench_value(int(syn.T0 + 200 * syn.MS))
+    np.testing.assert_array_equal(
+        ds[10]["observation.state"].numpy()[10:], np.float32(sum(on_time, []))
+    )
+    np.testing.assert_array_equal(
+        ds[11]["observation.state"].numpy()[10:], np.float32(sum(late, []))
+    )
+
+
+def test_converting_twice_gives_identical_data(tmp_path):
+    srcs = [syn.write_episode(tmp_path / f"ep{i}.mcap", 1.0, seed=i) for i in range(2)]
+    convert(srcs, _opts(tmp_path / "a"))
+    convert(srcs, _opts(tmp_path / "b"))
+    a, b = _parquet(tmp_path / "a"), _parquet(tmp_path / "b")
+    assert len(a) == len(b) >= 1
+    for ta, tb in zip(a, b, strict=True):
+        assert ta.num_rows > 0 and ta.equals(tb)
+
+
+def test_bad_inputs_are_reported_and_the_rest_convert(tmp_path):
+    good = syn.write_episode(tmp_path / "good.mcap", 1.0)
+    truncated = tmp_path / "truncated.mcap"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(os.urandom(4096))
+    no_head = syn.write_episode(tmp_path / "nohead.mcap", 1.0, without=("head",))
+    gappy = syn.write_episode(tmp_path / "gap.mcap", 2.0, gap_s=("wrench", 0.5, 1.0))
+    report = convert([truncated, garbage, good, no_head, gappy], _opts(tmp_path / "ds"))
+    status = {r.path.name: (r.status, r.reason) for r in report.results}
+    assert status["good.mcap"][0] == "converted"
+    assert status["truncated.mcap"][0] == "skipped" and "repair" in status["truncated.mcap"][1]
+    assert status["garbage.mcap"][0] == "skipped"
+    assert status["nohead.mcap"] == ("skipped", "no camera head messages")
+    assert status["gap.mcap"][0] == "skipped" and "wrench missing for" in status["gap.mcap"][1]
+    assert _load(tmp_path / "ds").num_episodes == 1
+
+
+def test_append_recomputes_stats_and_never_duplicates(tmp_path):
+    a = syn.write_episode(tmp_path / "a.mcap", 1.0, seed=1)
+    b = syn.write_episode(tmp_path / "b.mcap", 1.5, seed=2)
+    convert([a], _opts(tmp_path / "ds"))
+    first = json.loads((tmp_path / "ds/meta/stats.json").read_text())
+    report = convert([a, b], _opts(tmp_path / "ds"))
+    assert [r.status for r in report.results] == ["already", "converted"]
+    ds = _load(tmp_path / "ds")
+    assert ds.num_episodes == 2 and len(ds) == 50 + 75
+    stats = json.loads((tmp_path / "ds/meta/stats.json").read_text())
+    assert stats["observation.state"]["count"] != first["observation.state"]["count"]
+    assert stats["observation.state"]["max"][0] > first["observation.state"]["max"][0]
+    with pytest.raises(ValueError, match="layout"):
+        convert([b], ConvertOptions(out=tmp_path / "ds", layout="act", image_size=SMALL))
+
+
+def _cli_convert(srcs: list[Path], out: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "recorder",
+            "convert",
+            *map(str, srcs),
+            "--out",
+            str(out),
+            "--image-size",
+            "96x128",
+            "--no-progress",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _wait_for_episodes(out: Path, n: int, timeout: float = 120.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        path = out / EPISODES_FILE
+        if path.is_file() and len(path.read_text().splitlines()) >= n:
+            return
+        time.sleep(0.05)
+    raise TimeoutError(f"no {n} episodes in {out}")
+
+
+@pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGKILL], ids=["sigint", "sigkill"])
+def test_an_interrupted_conversion_resumes_without_duplicates(tmp_path, how):
+    srcs = [syn.write_episode(tmp_path / f"ep{i}.mcap", 8.0, seed=i) for i in range(3)]
+    out = tmp_path / "ds"
+    proc = _cli_convert(srcs, out)
+    _wait_for_episodes(out, 1)
+    proc.send_signal(how)
+    rc = proc.wait(60)
+    assert rc == (130 if how == signal.SIGINT else -signal.SIGKILL), proc.stderr.read()
+    done_before = len((out / EPISODES_FILE).read_text().splitlines()) if out.exists() else 0
+    assert done_before < 3, "the conversion finished before it was interrupted"
+    proc = _cli_convert(srcs, out)
+    assert proc.wait(180) == 0, proc.stderr.read()
+    if how == signal.SIGKILL:  # parquet left without a footer: moved aside, sources reconverted
+        assert list(tmp_path.glob("ds.broken-*"))
+    records = [json.loads(x) for x in (out / EPISODES_FILE).read_text().splitlines()]
+    assert sorted(r["sha256"] for r in records) == sorted({r["sha256"] for r in records})
+    assert len(records) == 3
+    ds = _load(out)
+    assert ds.num_episodes == 3 and len(ds) == 3 * 400
+    ds[len(ds) - 1]  # the last frame's video decodes

@@ -1,0 +1,106 @@
+"""`trainer train`: tiny FTACT training on converter output, resume, refusals."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from recorder.convert import ConvertOptions, convert
+from tests import synthetic_episode as syn
+from tests.conftest import ROOT
+
+
+def _train(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "trainer", "train", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+@pytest.fixture(scope="module")
+def ftact_dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("trainer")
+    srcs = [syn.write_episode(root / f"ep{i}.mcap", 2.0, seed=i) for i in range(2)]
+    out = root / "ds"
+    convert(srcs, ConvertOptions(out=out, image_size=(32, 32), progress=False))
+    return out
+
+
+def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
+    out = tmp_path / "run"
+    proc = _train(
+        "--dataset", str(ftact_dataset), "--variant", "ftact", "--preset", "tiny", "--out", str(out)
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    model = out / "checkpoints" / "last" / "pretrained_model"
+    config = json.loads((model / "config.json").read_text())
+    assert config["type"] == "act" and config["chunk_size"] == 10
+    assert config["input_features"]["observation.state"]["shape"] == [16]
+    assert config["pretrained_backbone_weights"] is None
+    assert (model / "model.safetensors").stat().st_size > 10_000
+    rows = (out / "loss.csv").read_text().splitlines()[1:]
+    assert [int(r.split(",")[0]) for r in rows] == [5, 10, 15, 20]
+    assert (out / "loss.png").read_bytes()[:4] == b"\x89PNG"
+    assert json.loads((out / "pnr_train.json").read_text())["variant"] == "ftact"
+
+    proc = _train(
+        "--dataset",
+        str(ftact_dataset),
+        "--variant",
+        "ftact",
+        "--preset",
+        "tiny",
+        "--out",
+        str(out),
+        "--resume",
+        "--steps",
+        "30",
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    rows = (out / "loss.csv").read_text().splitlines()[1:]
+    assert int(rows[-1].split(",")[0]) == 30
+    assert (out / "checkpoints" / "000030" / "pretrained_model" / "model.safetensors").is_file()
+
+
+def test_refuses_what_cannot_be_right(ftact_dataset, tmp_path):
+    proc = _train(
+        "--dataset",
+        str(ftact_dataset),
+        "--variant",
+        "act",
+        "--preset",
+        "tiny",
+        "--out",
+        str(tmp_path / "a"),
+    )
+    assert proc.returncode == 2 and "layout 'ftact'" in proc.stderr
+    proc = _train(
+        "--dataset",
+        str(ftact_dataset),
+        "--variant",
+        "ftact",
+        "--preset",
+        "tiny",
+        "--out",
+        str(tmp_path / "b"),
+        "--imagenet",
+    )
+    assert proc.returncode == 2 and "never downloads" in proc.stderr
+    proc = _train(
+        "--dataset",
+        str(ftact_dataset),
+        "--variant",
+        "ftact",
+        "--preset",
+        "huge",
+        "--out",
+        str(tmp_path / "c"),
+    )
+    assert proc.returncode == 2 and "preset must be one of" in proc.stderr
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

@@ -1,0 +1,216 @@
+"""FTACT / ACT training = stock lerobot-train with a preset's configuration.
+
+The variant is the dataset's layout (see recorder/convert.py): FTACT trains on an
+`ftact` dataset (joints + wrench in observation.state), the ACT baseline on an `act`
+dataset. lerobot runs as its own process (`python -m lerobot.scripts.lerobot_train`)
+so its checkpoints, processors and resume logic are exactly upstream's; we read its
+log lines for the loss curve (CSV + PNG, refreshed as training goes).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from trainer.presets import PRESETS, Preset
+
+VARIANT_LAYOUT = {"ftact": ("ftact", "ftact_env"), "act": ("act",)}
+LOSS_LINE = re.compile(r"step:(\S+) .*?\bloss:([0-9.eE+-]+)")
+IMAGENET_FILE = "resnet18-f37072fd.pth"  # torchvision's ResNet18 IMAGENET1K_V1 weights
+
+
+@dataclass
+class TrainRequest:
+    dataset: Path
+    variant: str
+    preset: str
+    out: Path
+    repo_id: str = "local/pnr"
+    steps: int | None = None
+    batch_size: int | None = None
+    device: str | None = None  # default: cuda when present
+    imagenet: bool = False
+    resume: bool = False
+    seed: int = 1000
+
+
+class TrainError(Exception):
+    pass
+
+
+def dataset_layout(root: Path) -> dict:
+    info = root / "meta" / "pnr_dataset.json"
+    if not info.is_file():
+        raise TrainError(f"{root} is not a dataset written by `recorder convert` (no {info.name})")
+    return json.loads(info.read_text())
+
+
+def imagenet_weights_available() -> bool:
+    import torch
+
+    return (Path(torch.hub.get_dir()) / "checkpoints" / IMAGENET_FILE).is_file()
+
+
+def default_device() -> str:
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def lerobot_args(req: TrainRequest, preset: Preset, device: str, layout: str) -> list[str]:
+    if req.resume:
+        cfg = req.out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+        if not cfg.is_file():
+            raise TrainError(f"nothing to resume: {cfg} does not exist")
+        extra = [f"--steps={req.steps}"] if req.steps else []
+        return ["--resume=true", f"--config_path={cfg}", *extra]
+    args = [
+        f"--dataset.repo_id={req.repo_id}",
+        f"--dataset.root={req.dataset}",
+        "--policy.type=act",
+        f"--policy.device={device}",
+        f"--policy.use_amp={'true' if device.startswith('cuda') else 'false'}",
+        "--policy.push_to_hub=false",
+        "--wandb.enable=false",
+        f"--output_dir={req.out}",
+        f"--job_name=pnr_{req.variant}_{preset.name}",
+        f"--steps={req.steps or preset.steps}",
+        f"--batch_size={req.batch_size or preset.batch_size}",
+        f"--num_workers={preset.num_workers}",
+        f"--save_freq={min(preset.save_freq, req.steps or preset.steps)}",
+        f"--log_freq={preset.log_freq}",
+        f"--seed={req.seed}",
+    ]
+    if req.imagenet:
+        args.append("--policy.pretrained_backbone_weights=ResNet18_Weights.IMAGENET1K_V1")
+    else:
+        args.append("--policy.pretrained_backbone_weights=null")
+    for key, value in preset.policy.items():
+        args.append(f"--policy.{key}={value}")
+    if layout == "ftact_env":  # lerobot ACT leaves ENV unnormalized unless told
+        args.append(
+            '--policy.normalization_mapping={"VISUAL": "MEAN_STD", "STATE": "MEAN_STD", '
+            '"ENV": "MEAN_STD", "ACTION": "MEAN_STD"}'
+        )
+    return args
+
+
+def parse_step(text: str) -> int:
+    mult = {"K": 1_000, "M": 1_000_000, "B": 1_000_000_000}
+    if text and text[-1] in mult:
+        return int(float(text[:-1]) * mult[text[-1]])
+    return int(float(text))
+
+
+def train(req: TrainRequest, echo=print) -> Path:
+    """Run lerobot-train; returns the last checkpoint's pretrained_model folder."""
+    if req.variant not in VARIANT_LAYOUT:
+        raise TrainError(f"variant must be ftact or act, not {req.variant!r}")
+    if req.preset not in PRESETS:
+        raise TrainError(f"preset must be one of {', '.join(PRESETS)}, not {req.preset!r}")
+    preset = PRESETS[req.preset]
+    meta = dataset_layout(req.dataset)
+    layout = meta["layout"]
+    if layout not in VARIANT_LAYOUT[req.variant]:
+        raise TrainError(
+            f"{req.dataset} has layout {layout!r}; variant {req.variant} needs "
+            f"{' or '.join(VARIANT_LAYOUT[req.variant])} (recorder convert --layout ...)"
+        )
+    if tuple(meta["image_size"]) != preset.image_size:
+        echo(
+            f"note: preset {preset.name} expects {preset.image_size[0]}x{preset.image_size[1]} "
+            f"images, the dataset has {meta['image_size'][0]}x{meta['image_size'][1]}"
+        )
+    if req.imagenet and not imagenet_weights_available():
+        raise TrainError(
+            f"ImageNet weights requested but {IMAGENET_FILE} is not in the torch hub cache; "
+            "this tool never downloads: copy it there or train without --imagenet"
+        )
+    if req.out.exists() and not req.resume:
+        raise TrainError(f"{req.out} exists: pass --resume to continue it, or choose a new --out")
+    device = req.device or default_device()
+    args = lerobot_args(req, preset, device, layout)
+    cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_train", *args]
+    curve = LossCurve(req.out)  # lerobot creates req.out; the curve's files follow
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
+    )
+    assert proc.stdout is not None
+    try:
+        for line in proc.stdout:
+            echo(line.rstrip("\n"))
+            m = LOSS_LINE.search(line)
+            if m:
+                curve.add(parse_step(m.group(1)), float(m.group(2)))
+    except KeyboardInterrupt:
+        proc.terminate()
+        proc.wait(30)
+        raise
+    rc = proc.wait()
+    curve.plot()
+    if rc != 0:
+        raise TrainError(f"lerobot-train exited with {rc}")
+    (req.out / "pnr_train.json").write_text(
+        json.dumps(
+            {
+                "variant": req.variant,
+                "preset": preset.name,
+                "dataset": str(req.dataset.resolve()),
+                "layout": layout,
+                "image_size": meta["image_size"],
+                "device": device,
+                "command": cmd,
+                "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            },
+            indent=2,
+        )
+    )
+    return req.out / "checkpoints" / "last" / "pretrained_model"
+
+
+class LossCurve:
+    """loss.csv and loss.png next to the checkpoints, appended across resumes."""
+
+    def __init__(self, out: Path):
+        self.csv = out / "loss.csv"
+        self.png = out / "loss.png"
+        self._last_plot = 0.0
+
+    def add(self, step: int, loss: float) -> None:
+        if not self.csv.is_file():
+            self.csv.parent.mkdir(parents=True, exist_ok=True)
+            self.csv.write_text("step,loss\n")
+        with open(self.csv, "a") as f:
+            f.write(f"{step},{loss}\n")
+        if time.monotonic() - self._last_plot > 30:
+            self.plot()
+
+    def plot(self) -> None:
+        if not self.csv.is_file():
+            return
+        rows = [r.split(",") for r in self.csv.read_text().splitlines()[1:] if r]
+        if not rows:
+            return
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        steps = [int(r[0]) for r in rows]
+        loss = [float(r[1]) for r in rows]
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        ax.plot(steps, loss, lw=1.2)
+        ax.set_xlabel("step")
+        ax.set_ylabel("training loss (L1 + KL)")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.set_title(self.csv.parent.name)
+        fig.tight_layout()
+        fig.savefig(self.png, dpi=110)
+        plt.close(fig)
+        self._last_plot = time.monotonic()
