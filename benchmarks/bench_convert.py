@@ -29,11 +29,11 @@ from recorder.convert import (
     _preset,
     _quiet_libraries,
     convert,
-    decode_image,
     features,
 )
 from recorder.mcap_io import EpisodeWriter, read_messages
 from schemas import keys
+from services.observation import decode_image
 
 TICK_NS = 20_000_000
 

@@ -24,18 +24,17 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from recorder.align import CAMERAS, Aligned, Episode, EpisodeError, align, load_episode
 from recorder.labels import EpisodeLabels, label_episode
 from schemas import JOINT_NAMES
+from services.observation import WRENCH_NAMES, ImageError, decode_image, state_vector
 
 log = logging.getLogger(__name__)
 
 FPS = 50
 LAYOUTS = ("ftact", "act", "ftact_env")
-WRENCH_NAMES = ("force_x", "force_y", "force_z", "torque_x", "torque_y", "torque_z")
 EPISODES_FILE = "meta/pnr_episodes.jsonl"
 DATASET_FILE = "meta/pnr_dataset.json"
 ROBOT_TYPE = "ghost"
@@ -133,50 +132,6 @@ def file_sha256(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def decode_image(data: bytes, size: tuple[int, int]) -> np.ndarray:
-    """JPEG -> RGB uint8 at (h, w). The head panorama is squeezed to 4:3, as the paper does.
-
-    libjpeg decodes at 1/2, 1/4 or 1/8 scale for a fraction of the cost, so a small
-    target is decoded at the smallest scale that still covers it, then resized.
-    """
-    h, w = size
-    buf = np.frombuffer(data, np.uint8)
-    flag = cv2.IMREAD_COLOR
-    src = jpeg_size(data)
-    if src is not None:
-        for factor, reduced in (
-            (8, cv2.IMREAD_REDUCED_COLOR_8),
-            (4, cv2.IMREAD_REDUCED_COLOR_4),
-            (2, cv2.IMREAD_REDUCED_COLOR_2),
-        ):
-            if src[0] // factor >= h and src[1] // factor >= w:
-                flag = reduced
-                break
-    img = cv2.imdecode(buf, flag)
-    if img is None:
-        raise EpisodeError("an image does not decode")
-    if img.shape[:2] != (h, w):
-        img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def jpeg_size(data: bytes) -> tuple[int, int] | None:
-    """(height, width) from a JPEG's frame header, without decoding; None if not found."""
-    i = 2
-    n = len(data)
-    while i + 9 < n:
-        if data[i] != 0xFF:
-            return None
-        marker = data[i + 1]
-        length = int.from_bytes(data[i + 2 : i + 4], "big")
-        if marker in (0xC0, 0xC1, 0xC2):
-            return int.from_bytes(data[i + 5 : i + 7], "big"), int.from_bytes(
-                data[i + 7 : i + 9], "big"
-            )
-        i += 2 + length
-    return None
 
 
 class Converter:
@@ -299,6 +254,9 @@ class Converter:
         ds = self._dataset()
         try:
             self._write_frames(ds, ep, al, labels, on_frames)
+        except EpisodeError as err:  # e.g. a corrupt JPEG inside a readable file
+            ds.clear_episode_buffer()
+            return FileResult(path, "skipped", str(err))
         except BaseException:
             ds.clear_episode_buffer()
             raise
@@ -331,18 +289,15 @@ class Converter:
                 kept = {i: img for i, img in cache[cam].items() if i in need}
                 todo = sorted(need - kept.keys())
                 datas = [ep.images[cam].values[i].data for i in todo]
-                decoded = self._pool.map(decode_image, datas, [size] * len(datas))
+                decoded = self._pool.map(_decode, datas, [size] * len(datas))
                 kept.update(zip(todo, decoded, strict=True))
                 cache[cam] = kept
             for k in range(w0, w1):
                 js = ep.joints.values[al.joints[k]]
                 w = ep.wrench.values[al.wrench[k]]
-                joints = np.asarray(js.position, dtype=np.float32)
-                wrench = np.asarray(w.force + w.torque, dtype=np.float32)
+                state, env = state_vector(layout, js.position, w.force, w.torque)
                 frame = {
-                    "observation.state": np.concatenate([joints, wrench])
-                    if layout == "ftact"
-                    else joints,
+                    "observation.state": state,
                     "action": np.asarray(
                         ep.commands.values[al.action[k]].position, dtype=np.float32
                     ),
@@ -350,8 +305,8 @@ class Converter:
                     "stage_truth": np.array([labels.truth[k]], dtype=np.int64),
                     "task": ep.task,
                 }
-                if layout == "ftact_env":
-                    frame["observation.environment_state"] = wrench
+                if env is not None:
+                    frame["observation.environment_state"] = env
                 for cam in CAMERAS:
                     frame[f"observation.images.{cam}"] = cache[cam][int(al.images[cam][k])]
                 _wait_for_encoder(ds)
@@ -379,6 +334,13 @@ class Converter:
             "task": ep.task,
             "stages": labels.summary(),
         }
+
+
+def _decode(data: bytes, size: tuple[int, int]) -> np.ndarray:
+    try:
+        return decode_image(data, size)
+    except ImageError as err:
+        raise EpisodeError(str(err)) from None
 
 
 def _encoder(ds):

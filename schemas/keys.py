@@ -78,6 +78,14 @@ def policy_status(rid: str) -> str:
     return f"policy/{check_id(rid)}/status"
 
 
+POLICY_RUN_ALL = "policy/*/run"
+
+
+def policy_client_id(rid: str) -> str:
+    """The control client id a policy server commands robot `rid` as."""
+    return f"policy-{check_id(rid)}"
+
+
 def supervisor_recovery(rid: str) -> str:
     return f"supervisor/{check_id(rid)}/recovery"
 

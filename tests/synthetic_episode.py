@@ -15,6 +15,7 @@ import numpy as np
 import schemas as s
 from recorder.mcap_io import EpisodeWriter
 from schemas import keys
+from sim_robot.model.robot import HOME
 
 RID = "ghost-01"
 MS = 1_000_000
@@ -38,8 +39,9 @@ def jpeg(level: int, shape: tuple[int, int]) -> bytes:
 
 
 def joint_value(stamp: int) -> list[float]:
+    """Near the robot's home pose, so a policy trained on it commands sane targets."""
     t = (stamp - T0) / 1e9
-    return [0.01 * t + 0.001 * j for j in range(s.N_JOINTS)]
+    return [float(HOME[j]) + 0.001 * t + 0.0001 * j for j in range(s.N_JOINTS)]
 
 
 def wrench_value(stamp: int) -> tuple[list[float], list[float]]:
@@ -48,7 +50,7 @@ def wrench_value(stamp: int) -> tuple[list[float], list[float]]:
 
 
 def command_value(stamp: int) -> list[float]:
-    return [v + 0.5 for v in joint_value(stamp)]
+    return [v + 0.002 for v in joint_value(stamp)]
 
 
 def write_episode(

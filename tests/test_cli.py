@@ -30,6 +30,17 @@ def test_help(module):
     assert "Usage" in out.stdout
 
 
+@pytest.mark.parametrize(
+    "command", [("recorder", "convert"), ("recorder", "plot"), ("trainer", "train")]
+)
+def test_subcommand_help(command):
+    out = subprocess.run(
+        [sys.executable, "-m", *command, "--help"], cwd=ROOT, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    assert "Usage" in out.stdout and "--out" in out.stdout
+
+
 def test_settings_precedence(tmp_path, monkeypatch):
     cfg = tmp_path / "deploy.toml"
     cfg.write_text(

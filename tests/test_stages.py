@@ -116,7 +116,7 @@ def test_a_full_pnr_is_tracked_through_every_stage():
     run(tr, sc.ticks(0.3, g=grasp, p=touch))
     events = run(tr, sc.ticks(0.4, o=release))
     assert events == []
-    events = run(tr, sc.ticks(1.0, o=release, r=rise(0.05)))
+    events = run(tr, sc.ticks(1.6, o=release, r=rise(0.05)))
     assert [(e.kind, e.stage) for e in events] == [("confirmed", Stage.PLACE)]
     assert events[0].evidence["load_transfer"] is True
     assert tr.done and tr.failure is None and tr.label == 3

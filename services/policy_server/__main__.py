@@ -1,19 +1,56 @@
 """`python -m services.policy_server`: runs FTACT/ACT checkpoints against live observations and
-streams joint commands.
+streams joint commands (start and stop them through `policy/{rid}/run`)."""
 
-Not built yet (issue 7): every command answers --help and exits 2.
-"""
+from __future__ import annotations
+
+import signal
+from typing import Annotated
 
 import typer
 
-app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
+from services.fabric.cli import (
+    ConfigOpt,
+    ConnectOpt,
+    ListenOpt,
+    ModeOpt,
+    setup_logging,
+    zenoh_overrides,
+)
+
+app = typer.Typer(help=__doc__, add_completion=False)
 
 
-@app.command("run")
-def run_cmd() -> None:
-    """Not built yet (issue 7)."""
-    typer.echo("services.policy_server run: not built yet (issue 7)", err=True)
-    raise typer.Exit(2)
+@app.callback(invoke_without_command=True)
+def main(
+    server_id: Annotated[str | None, typer.Option(help="Liveliness id of this server.")] = None,
+    device: Annotated[
+        str | None, typer.Option(help="cuda or cpu (default: cuda if present).")
+    ] = None,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    mode: ModeOpt = None,
+    config: ConfigOpt = None,
+    log_level: Annotated[str | None, typer.Option(help="debug, info, warning, error.")] = None,
+) -> None:
+    """Serve policies until SIGINT/SIGTERM."""
+    from services.policy_server.server import PolicyServer
+    from services.policy_server.settings import PolicyServerSettings
+
+    s = PolicyServerSettings.load(
+        config,
+        server_id=server_id,
+        device=device,
+        log_level=log_level,
+        **zenoh_overrides(connect, listen, mode),
+    )
+    setup_logging(s.log_level)
+    server = PolicyServer(s)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: server.stop_event.set())
+    try:
+        server.run()
+    finally:
+        server.close()
 
 
 if __name__ == "__main__":

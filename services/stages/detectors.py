@@ -44,12 +44,15 @@ class StageLimits:
     press_force_n: float = 12.0  # wrench beyond the payload weight: contact
     press_torque_nm: float = 2.5  # |Ty| or |Tz| beyond this: contact
     press_contact_s: float = 0.1
-    quiet_force_n: float = 6.0  # contact over when below these for quiet_s
+    # The press is done (bottle upright) when the transient has subsided below
+    # settle_fraction of its peak (or the quiet floor) for quiet_s, grasp held.
+    settle_fraction: float = 0.5
+    quiet_force_n: float = 6.0
     quiet_torque_nm: float = 1.2
-    quiet_s: float = 0.3
+    quiet_s: float = 0.1
     transfer_force_n: float = 8.0  # load onto the table during Place
     release_m: float = 0.008  # aperture opening that means "released"
-    away_m: float = 0.03  # tool distance from the release point that confirms Place
+    away_m: float = 0.06  # tool distance from the release point needed to confirm Place
     empty_force_n: float = 5.0  # after release: nothing left hanging in the gripper
     excess_force_n: float = 90.0
     excess_torque_nm: float = 12.0
@@ -249,15 +252,15 @@ class StageTracker:
             self._contact_t = obs.t
         if self._contact_t is None:
             return None
+        frac = lim.settle_fraction
         quiet = (
-            rmag < lim.quiet_force_n
-            and abs(ty) < lim.quiet_torque_nm
-            and abs(tz) < lim.quiet_torque_nm
+            rmag < max(lim.quiet_force_n, frac * self._peak_f)
+            and abs(ty) < max(lim.quiet_torque_nm, frac * self._peak_ty)
+            and abs(tz) < max(lim.quiet_torque_nm, frac * self._peak_tz)
             and sig["held"]
         )
         if not self._quiet(quiet, obs.t):
             return None
-        self._load_w = sig["f_world"].copy()
         return self._confirm(
             obs.t,
             contact_s=round(obs.t - self._contact_t, 3),
@@ -285,7 +288,8 @@ class StageTracker:
             return None
         away = float(np.linalg.norm(sig["tool"] - self._release_at))
         fmag = float(np.linalg.norm(sig["f"]))
-        if away < lim.away_m or fmag > lim.empty_force_n:
+        opened = sig["aperture"] > self._grasp_aperture + lim.release_m
+        if not opened or away < lim.away_m or fmag > lim.empty_force_n:
             return None
         return self._confirm(
             obs.t,

@@ -1,0 +1,104 @@
+"""A lerobot ACT checkpoint (FTACT or ACT, any preset) and the observations it needs."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from services.observation import decode_image, state_vector
+
+
+class CheckpointError(Exception):
+    pass
+
+
+@dataclass
+class Observation:
+    """The latest sample of each stream at one tick (zero-order hold)."""
+
+    tick: int
+    joints: list[float]
+    force: list[float]
+    torque: list[float]
+    images: dict[str, bytes]  # camera -> JPEG
+
+
+class LoadedPolicy:
+    """Checkpoint + its lerobot processors; `infer` returns an unnormalized chunk (n, 10)."""
+
+    def __init__(self, path: Path, device: str | None = None):
+        import torch
+        from lerobot.policies.act.modeling_act import ACTPolicy
+        from lerobot.policies.factory import make_pre_post_processors
+
+        path = Path(path)
+        if not (path / "config.json").is_file():
+            raise CheckpointError(f"no lerobot checkpoint at {path} (config.json missing)")
+        self.path = path
+        device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+        try:
+            self.policy = ACTPolicy.from_pretrained(path)
+            self.policy.config.device = device
+            self.policy.to(device)
+            self.policy.eval()
+            self.pre, self.post = make_pre_post_processors(
+                self.policy.config,
+                pretrained_path=str(path),
+                preprocessor_overrides={"device_processor": {"device": device}},
+            )
+        except Exception as err:  # noqa: BLE001 - a broken or foreign checkpoint
+            raise CheckpointError(f"cannot load {path}: {type(err).__name__}: {err}") from None
+        self.torch = torch
+        feats = self.policy.config.input_features
+        state = feats.get("observation.state")
+        if state is None:
+            raise CheckpointError(f"{path}: the policy reads no observation.state")
+        if "observation.environment_state" in feats:
+            self.layout = "ftact_env"
+        elif state.shape[0] == 16:
+            self.layout = "ftact"
+        elif state.shape[0] == 10:
+            self.layout = "act"
+        else:
+            raise CheckpointError(f"{path}: observation.state of size {state.shape[0]} unknown")
+        self.cameras = {
+            key.removeprefix("observation.images."): tuple(f.shape[1:])
+            for key, f in feats.items()
+            if key.startswith("observation.images.")
+        }
+        self.chunk_size = self.policy.config.chunk_size
+        self.task = "pick the fallen bottle, press it upright on the table edge, place it standing"
+        self._decoded: dict[str, tuple[bytes, np.ndarray]] = {}
+
+    def batch(self, obs: Observation) -> dict:
+        """The observation dict lerobot's preprocessor expects (unbatched tensors)."""
+        torch = self.torch
+        state, env = state_vector(self.layout, obs.joints, obs.force, obs.torque)
+        out = {"observation.state": torch.from_numpy(state), "task": self.task}
+        if env is not None:
+            out["observation.environment_state"] = torch.from_numpy(env)
+        for cam, size in self.cameras.items():
+            data = obs.images.get(cam)
+            if data is None:
+                raise CheckpointError(f"no {cam} image yet")
+            cached = self._decoded.get(cam)
+            if cached is None or cached[0] is not data:
+                img = decode_image(data, size)  # HWC uint8 RGB, as in the dataset
+                cached = (data, img)
+                self._decoded[cam] = cached
+            chw = torch.from_numpy(cached[1]).permute(2, 0, 1).float() / 255.0
+            out[f"observation.images.{cam}"] = chw
+        return out
+
+    def infer(self, obs: Observation) -> tuple[np.ndarray, float]:
+        """(chunk (n, 10), seconds) for one observation."""
+        t = time.perf_counter()
+        with self.torch.inference_mode():
+            batch = self.pre(self.batch(obs))
+            actions = self.policy.predict_action_chunk(batch)
+            actions = self.post(actions)
+        chunk = actions[0].detach().cpu().numpy().astype(float)
+        return chunk, time.perf_counter() - t

@@ -1,0 +1,262 @@
+"""One robot driven by one checkpoint: observations in, a JointCommand every tick out.
+
+Threads: Zenoh callbacks only store the latest sample of each stream; the control
+thread answers every JointState (the robot's tick) with the blended action for that
+tick; the inference thread computes the next chunk on the latest observation while
+the current one executes, so inference never stalls the 50 Hz stream. In lockstep
+the control thread runs inference itself when a new chunk is due (the robot waits
+for the tick's answer), so results do not depend on inference speed.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import deque
+
+import numpy as np
+import zenoh
+
+from schemas import (
+    ClockMode,
+    CommandSource,
+    CompressedImage,
+    JointCommand,
+    JointState,
+    PolicyState,
+    PolicyStatus,
+    RobotStatus,
+    Wrench,
+    keys,
+)
+from services.fabric import TypedPublisher, TypedSubscriber
+from services.policy_server.checkpoint import CheckpointError, LoadedPolicy, Observation
+from services.policy_server.chunks import ActionSchedule, check_chunk
+from services.policy_server.settings import PolicyServerSettings
+
+log = logging.getLogger(__name__)
+
+
+class RobotRunner:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        rid: str,
+        policy: LoadedPolicy,
+        settings: PolicyServerSettings,
+        lockstep: bool = False,
+    ):
+        self.rid = rid
+        self.policy = policy
+        self.s = settings
+        self.sender = keys.policy_client_id(rid)
+        self.lockstep = lockstep
+        self.state = PolicyState.RUNNING
+        self.error: str | None = None
+        self.schedule = ActionSchedule(settings.ensemble_coeff)
+        self.latencies: deque[float] = deque(maxlen=200)
+        self.chunks = self.commands_sent = self.late_ticks = self.invalid = 0
+        self._invalid_run = 0
+        self._lock = threading.Lock()
+        self._joints: JointState | None = None
+        self._wrench: Wrench | None = None
+        self._images: dict[str, bytes] = {}
+        self._last_target: np.ndarray | None = None
+        self._infer_busy_since: float | None = None
+        self._ticks: queue.Queue[JointState] = queue.Queue(maxsize=8)
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self.pub_cmd = TypedPublisher(
+            session,
+            keys.cmd_joints(rid),
+            JointCommand,
+            express=True,
+            drop_when_congested=False,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+        )
+        self.pub_status = TypedPublisher(
+            session, keys.policy_status(rid), PolicyStatus, drop_when_congested=False
+        )
+        self.subs = [
+            TypedSubscriber(session, keys.joints(rid), JointState, self._on_joints),
+            TypedSubscriber(session, keys.wrench(rid), Wrench, self._on_wrench),
+            TypedSubscriber(session, keys.status(rid), RobotStatus, self._on_status),
+        ]
+        for cam in policy.cameras:
+            key = keys.camera_head(rid) if cam == "head" else keys.camera_gripper(rid)
+            self.subs.append(
+                TypedSubscriber(
+                    session, key, CompressedImage, lambda m, _k, c=cam: self._on_image(c, m)
+                )
+            )
+        self.threads = [threading.Thread(target=self._control_loop, daemon=True, name=f"ctl-{rid}")]
+        if not lockstep:
+            self.threads.append(
+                threading.Thread(target=self._inference_loop, daemon=True, name=f"inf-{rid}")
+            )
+        for t in self.threads:
+            t.start()
+        log.info(
+            "running %s on %s (%s, %s clock)",
+            policy.path,
+            rid,
+            policy.layout,
+            "lockstep" if lockstep else "realtime",
+        )
+
+    # ------------------------------------------------------------------ inputs
+    def _on_joints(self, msg: JointState, _key: str) -> None:
+        with self._lock:
+            self._joints = msg
+        try:
+            self._ticks.put_nowait(msg)
+        except queue.Full:  # the control thread is behind: keep the newest tick
+            try:
+                self._ticks.get_nowait()
+            except queue.Empty:
+                pass
+            self._ticks.put_nowait(msg)
+
+    def _on_wrench(self, msg: Wrench, _key: str) -> None:
+        with self._lock:
+            self._wrench = msg
+
+    def _on_image(self, cam: str, msg: CompressedImage) -> None:
+        with self._lock:
+            self._images[cam] = msg.data
+
+    def _on_status(self, msg: RobotStatus, _key: str) -> None:
+        if msg.clock == ClockMode.LOCKSTEP and not self.lockstep:
+            log.warning("%s runs a lockstep clock; start the policy with lockstep=true", self.rid)
+
+    def observation(self, tick: int) -> Observation | None:
+        with self._lock:
+            if self._joints is None or self._wrench is None:
+                return None
+            if any(c not in self._images for c in self.policy.cameras):
+                return None
+            return Observation(
+                tick=tick,
+                joints=list(self._joints.position),
+                force=list(self._wrench.force),
+                torque=list(self._wrench.torque),
+                images=dict(self._images),
+            )
+
+    # ------------------------------------------------------------------ inference
+    def _infer(self, tick: int) -> None:
+        obs = self.observation(tick)
+        if obs is None:
+            return
+        try:
+            chunk, seconds = self.policy.infer(obs)
+        except CheckpointError as err:
+            log.debug("no inference at tick %d: %s", tick, err)
+            return
+        except Exception as err:  # noqa: BLE001 - a failing model is an error state
+            self._fail(f"inference failed: {type(err).__name__}: {err}")
+            return
+        self.latencies.append(seconds)
+        why = check_chunk(chunk, np.asarray(obs.joints), self.s.max_jump_rad, self.s.limit_margin)
+        with self._lock:
+            if why is not None:
+                self.invalid += 1
+                self._invalid_run += 1
+                log.warning("invalid chunk %d on %s: %s", self.invalid, self.rid, why)
+                if self._invalid_run >= self.s.max_invalid:
+                    self._fail(f"{self._invalid_run} invalid chunks in a row; last: {why}")
+                return
+            self._invalid_run = 0
+            self.chunks += 1
+            self.schedule.add(tick, chunk)
+
+    def _due(self, tick: int) -> bool:
+        last = self.schedule.last_anchor()
+        return (
+            last is None or tick - last >= self.s.replan_ticks or self.schedule.action(tick) is None
+        )
+
+    def _inference_loop(self) -> None:
+        while not self._stop.is_set():
+            with self._lock:
+                tick = self._joints.tick if self._joints and self._joints.tick is not None else None
+            if tick is None or not self._due(tick):
+                self._wake.wait(0.005)
+                self._wake.clear()
+                continue
+            self._infer_busy_since = time.monotonic()
+            self._infer(tick)
+            self._infer_busy_since = None
+
+    # ------------------------------------------------------------------ commands
+    def _control_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                js = self._ticks.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if self.state != PolicyState.RUNNING:
+                continue
+            tick = js.tick if js.tick is not None else 0
+            if self.lockstep and self._due(tick):
+                self._infer(tick)
+            with self._lock:
+                action = self.schedule.action(tick)
+            if action is None:
+                self.late_ticks += 1
+                action = (
+                    self._last_target if self._last_target is not None else np.asarray(js.position)
+                )
+            self._wake.set()
+            self._last_target = action
+            self.pub_cmd.put(
+                JointCommand(
+                    stamp_ns=js.stamp_ns,  # answers this tick: same clock as the robot
+                    position=[float(v) for v in action],
+                    source=CommandSource.POLICY,
+                    sender=self.sender,
+                    tick=js.tick,
+                )
+            )
+            self.commands_sent += 1
+
+    # ------------------------------------------------------------------ status
+    def _fail(self, why: str) -> None:
+        self.state = PolicyState.ERROR
+        self.error = why
+        log.error("policy on %s stopped: %s", self.rid, why)
+        self.publish_status()
+
+    def status(self) -> PolicyStatus:
+        lat = np.array(self.latencies) * 1e3 if self.latencies else None
+        return PolicyStatus(
+            robot_id=self.rid,
+            state=self.state,
+            checkpoint=str(self.policy.path),
+            latency_p50_ms=None if lat is None else float(np.percentile(lat, 50)),
+            latency_p95_ms=None if lat is None else float(np.percentile(lat, 95)),
+            latency_p99_ms=None if lat is None else float(np.percentile(lat, 99)),
+            chunks=self.chunks,
+            commands_sent=self.commands_sent,
+            late_ticks=self.late_ticks,
+            invalid_outputs=self.invalid,
+            error=self.error,
+        )
+
+    def publish_status(self) -> None:
+        self.pub_status.put(self.status())
+
+    def stop(self) -> None:
+        if self.state == PolicyState.RUNNING:
+            self.state = PolicyState.STOPPED
+        self._stop.set()
+        self._wake.set()
+        for t in self.threads:
+            t.join(timeout=5)
+        for sub in self.subs:
+            sub.close()
+        self.publish_status()
+        self.pub_cmd.close()
+        self.pub_status.close()

@@ -1,0 +1,79 @@
+"""The policy server: `policy/{rid}/run` starts or stops a checkpoint on a robot.
+
+One server drives any number of robots, one RobotRunner each; checkpoints are
+loaded once and shared. PolicyStatus goes out per robot every status period.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from pathlib import Path
+
+from schemas import PolicyAction, PolicyRunReply, PolicyRunRequest, PolicyState, keys
+from services.fabric import TypedQueryable, declare_alive, open_session
+from services.policy_server.checkpoint import CheckpointError, LoadedPolicy
+from services.policy_server.runner import RobotRunner
+from services.policy_server.settings import PolicyServerSettings
+
+log = logging.getLogger(__name__)
+
+
+class PolicyServer:
+    def __init__(self, settings: PolicyServerSettings):
+        import torch
+
+        torch.set_num_threads(settings.torch_threads)
+        self.s = settings
+        self.session = open_session(settings.zenoh)
+        self.token = declare_alive(self.session, "policy_server", settings.server_id)
+        self.policies: dict[Path, LoadedPolicy] = {}
+        self.runners: dict[str, RobotRunner] = {}
+        self._lock = threading.Lock()
+        self.stop_event = threading.Event()
+        self.q_run = TypedQueryable(
+            self.session, keys.POLICY_RUN_ALL, PolicyRunRequest, self.handle
+        )
+
+    def load(self, checkpoint: str) -> LoadedPolicy:
+        path = Path(checkpoint).resolve()
+        if path not in self.policies:
+            self.policies[path] = LoadedPolicy(path, self.s.device)
+        return self.policies[path]
+
+    def handle(self, req: PolicyRunRequest) -> PolicyRunReply:
+        rid = keys.check_id(req.robot_id)
+        with self._lock:
+            old = self.runners.pop(rid, None)
+            if old is not None:
+                old.stop()
+            if req.action == PolicyAction.STOP:
+                return PolicyRunReply(ok=True, state=PolicyState.STOPPED)
+            if not req.checkpoint:
+                return PolicyRunReply(
+                    ok=False, state=PolicyState.IDLE, reason="no checkpoint given"
+                )
+            try:
+                policy = self.load(req.checkpoint)
+            except CheckpointError as err:
+                return PolicyRunReply(ok=False, state=PolicyState.ERROR, reason=str(err))
+            self.runners[rid] = RobotRunner(self.session, rid, policy, self.s, req.lockstep)
+            return PolicyRunReply(ok=True, state=PolicyState.RUNNING)
+
+    def run(self) -> None:
+        print(f"policy_server {self.s.server_id} ready", flush=True)
+        while not self.stop_event.wait(self.s.status_period_s):
+            with self._lock:
+                runners = list(self.runners.values())
+            for r in runners:
+                r.publish_status()
+
+    def close(self) -> None:
+        self.stop_event.set()
+        with self._lock:
+            for r in self.runners.values():
+                r.stop()
+            self.runners.clear()
+        self.q_run.close()
+        self.token.undeclare()
+        self.session.close()

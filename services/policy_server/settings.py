@@ -1,0 +1,26 @@
+"""Settings of the policy server."""
+
+from __future__ import annotations
+
+from pydantic import Field
+from pydantic_settings import SettingsConfigDict
+
+from services.fabric.settings import ProcessSettings
+
+
+class PolicyServerSettings(ProcessSettings):
+    model_config = SettingsConfigDict(env_prefix="PNR_POLICY_", env_nested_delimiter="__")
+
+    server_id: str = Field("policy-server", description="liveliness id of this server")
+    device: str | None = Field(None, description="torch device (default: cuda if present)")
+    torch_threads: int = Field(2, ge=1, description="CPU threads for inference")
+    replan_ticks: int = Field(10, ge=1, description="a new chunk at most every N ticks")
+    ensemble_coeff: float = Field(
+        0.01, ge=0, description="temporal ensembling weight exp(-k*i), i=0 the oldest chunk"
+    )
+    max_jump_rad: float = Field(
+        0.6, gt=0, description="first action this far from the robot: invalid"
+    )
+    limit_margin: float = Field(0.05, ge=0, description="allowed excess over joint limits")
+    max_invalid: int = Field(3, ge=1, description="consecutive invalid chunks before error")
+    status_period_s: float = Field(0.5, gt=0)

@@ -1,0 +1,130 @@
+"""Policy server: chunk blending and checks; a real checkpoint driving the sim robot."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+import schemas as s
+from recorder.convert import ConvertOptions, convert
+from schemas import keys
+from services.fabric import TypedSubscriber, query
+from services.policy_server.chunks import ActionSchedule, check_chunk
+from sim_robot.model.robot import HOME
+from tests import synthetic_episode as syn
+from tests.conftest import spawn, stop
+from tests.test_trainer import _train
+
+RID = "ghost-01"
+
+
+def test_overlapping_chunks_blend_instead_of_jumping():
+    sched = ActionSchedule(coeff=0.01)
+    sched.add(0, np.zeros((10, 10)))
+    assert np.allclose(sched.action(3), 0.0)
+    sched.add(5, np.ones((10, 10)))
+    mixed = sched.action(7)  # covered by both: between the two, nearer the older
+    assert np.all((mixed > 0.4) & (mixed < 0.5))
+    assert np.allclose(sched.action(12), 1.0)  # only the new chunk left
+    assert sched.action(15) is None
+    assert not sched.chunks  # ended chunks are dropped
+
+
+def test_invalid_chunks_are_named():
+    ok = np.tile(HOME, (5, 1))
+    assert check_chunk(ok, HOME, 0.6, 0.05) is None
+    nan = ok.copy()
+    nan[2, 3] = np.nan
+    assert "non-finite" in check_chunk(nan, HOME, 0.6, 0.05)
+    far = ok.copy()
+    far[:, 1] = 2.5  # arm_1 limit is 2.9: inside limits, but a jump from HOME
+    assert "jumps" in check_chunk(far, HOME, 0.6, 0.05)
+    out = ok.copy()
+    out[4, 0] = 0.9  # rail limit 0.5
+    assert "outside" in check_chunk(out, HOME, 0.6, 0.05)
+    assert "shape" in check_chunk(ok[:, :9], HOME, 0.6, 0.05)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    root = tmp_path_factory.mktemp("policy")
+    srcs = [syn.write_episode(root / f"ep{i}.mcap", 2.0, seed=i) for i in range(2)]
+    convert(srcs, ConvertOptions(out=root / "ds", image_size=(32, 32), progress=False))
+    proc = _train(
+        "--dataset",
+        str(root / "ds"),
+        "--variant",
+        "ftact",
+        "--preset",
+        "tiny",
+        "--out",
+        str(root / "run"),
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return root / "run" / "checkpoints" / "last" / "pretrained_model"
+
+
+@pytest.fixture
+def stack(router):
+    robot = spawn(
+        "-m",
+        "sim_robot",
+        "--connect",
+        router,
+        "--clock",
+        "lockstep",
+        "--scenario",
+        "1",
+        ready="ready",
+        timeout=90,
+    )
+    server = spawn("-m", "services.policy_server", "--connect", router, ready="ready", timeout=90)
+    yield robot, server
+    stop(server)
+    stop(robot)
+
+
+def _all(sub) -> list:
+    out = []
+    while (got := sub.recv(timeout=0.05)) is not None:
+        out.append(got[0])
+    return out
+
+
+def _run(session, **kw) -> s.PolicyRunReply:
+    req = s.PolicyRunRequest(robot_id=RID, **kw)
+    return query(session, keys.policy_run(RID), req, s.PolicyRunReply, timeout=20.0)
+
+
+def test_a_checkpoint_answers_every_lockstep_tick(session, stack, checkpoint):
+    joints = TypedSubscriber(
+        session, keys.joints(RID), s.JointState, handler="queue", capacity=100_000
+    )
+    cmds = TypedSubscriber(
+        session, keys.cmd_joints(RID), s.JointCommand, handler="queue", capacity=100_000
+    )
+    status = TypedSubscriber(session, keys.policy_status(RID), s.PolicyStatus, handler="latest")
+    bad = _run(session, action="start", checkpoint="/nonexistent/ckpt", lockstep=True)
+    assert not bad.ok and "no lerobot checkpoint" in bad.reason
+    claim = s.ControlRequest(action="claim", client_id=keys.policy_client_id(RID), source="policy")
+    assert query(session, keys.control(RID), claim, s.ControlReply, timeout=5.0).ok
+    reply = _run(session, action="start", checkpoint=str(checkpoint), lockstep=True)
+    assert reply.ok and reply.state == s.PolicyState.RUNNING, reply.reason
+    time.sleep(6.0)
+    assert _run(session, action="stop").state == s.PolicyState.STOPPED
+    time.sleep(0.5)
+    ticks = {m.tick for m in _all(joints)}
+    answered = _all(cmds)
+    assert len(answered) > 50
+    assert all(c.sender == keys.policy_client_id(RID) and c.source == "policy" for c in answered)
+    assert all(c.tick in ticks for c in answered)
+    answered_ticks = sorted(c.tick for c in answered)
+    assert answered_ticks == list(range(answered_ticks[0], answered_ticks[-1] + 1))
+    got = status.recv(timeout=3.0)
+    assert got is not None
+    st = got[0]
+    assert st.state == s.PolicyState.STOPPED
+    assert st.chunks >= len(answered) // 10 and st.invalid_outputs == 0
+    assert st.latency_p50_ms is not None and st.checkpoint == str(checkpoint.resolve())
