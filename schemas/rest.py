@@ -1,0 +1,53 @@
+"""REST bodies of the supervisor API (`/v1/...`): the HTTP side of the contract."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+RobotId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_\-]+$")]
+
+
+class RecoveryCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    robot_id: RobotId
+    case: Annotated[str, Field(min_length=1, max_length=64)]
+    checkpoint: Annotated[str, Field(min_length=1, max_length=1024)] | None = None
+
+
+class StageRecord(BaseModel):
+    started_s: float | None = None
+    confirmed_s: float | None = None
+    failed_s: float | None = None
+    evidence: dict[str, Any] = Field(default_factory=dict)
+
+
+class Recovery(BaseModel):
+    id: str
+    robot_id: str
+    case: str
+    state: str
+    checkpoint: str | None = None
+    created_ns: int
+    updated_ns: int
+    reason: str | None = None
+    stages: dict[str, StageRecord] = Field(default_factory=dict)
+    escalation: dict[str, Any] | None = None
+    events: list[dict[str, Any]] = Field(default_factory=list)
+
+
+class RobotView(BaseModel):
+    robot_id: str
+    alive: bool
+    mode: str | None = None
+    owner: str | None = None
+    clock: str | None = None
+    faults: list[str] = Field(default_factory=list)
+    policy_state: str | None = None
+    active_recovery: str | None = None
+
+
+class ErrorBody(BaseModel):
+    detail: Any

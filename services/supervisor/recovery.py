@@ -1,0 +1,243 @@
+"""One recovery, start to end, on its own thread.
+
+checks (robot and a policy server alive) -> claim control for the policy -> start it
+-> stage detectors on every tick -> succeeded; or escalate: stop the policy, release
+its control (the robot holds), HandoverRequest with stage and evidence, wait for the
+operator -> resolved_by_operator or failed. Escalation is immediate when the policy
+server's liveliness goes away or its status reports invalid output or an error.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import uuid
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from schemas import (
+    ClockMode,
+    CommandSource,
+    ControlAction,
+    ControlReply,
+    ControlRequest,
+    HandoverRequest,
+    HandoverResponse,
+    HandoverStatus,
+    JointCommand,
+    JointState,
+    Outcome,
+    PolicyAction,
+    PolicyRunReply,
+    PolicyRunRequest,
+    PolicyState,
+    Stage,
+    Wrench,
+    keys,
+)
+from services.fabric import QueryError, TypedSubscriber, query
+from services.stages import StageTracker, TickObservation
+
+if TYPE_CHECKING:
+    from services.supervisor.core import Supervisor
+
+log = logging.getLogger(__name__)
+
+TERMINAL = ("succeeded", "resolved_by_operator", "failed", "cancelled", "interrupted")
+
+
+class RecoveryRun:
+    def __init__(self, sup: Supervisor, doc: dict):
+        self.sup = sup
+        self.doc = doc
+        self.rid = doc["robot_id"]
+        self.policy_id = keys.policy_client_id(self.rid)
+        self.cancelled = threading.Event()
+        self._latest: dict[str, object] = {}
+        self.thread = threading.Thread(target=self._run, daemon=True, name=f"rec-{doc['id']}")
+
+    def start(self) -> None:
+        self.thread.start()
+
+    # ------------------------------------------------------------------ steps
+    def _run(self) -> None:
+        try:
+            outcome = self._recover()
+        except Exception as err:  # noqa: BLE001 - never leave a recovery hanging
+            log.exception("recovery %s crashed", self.doc["id"])
+            self._stop_policy()
+            self._release()
+            outcome = ("failed", f"supervisor error: {type(err).__name__}: {err}")
+        state, reason = outcome
+        self.sup.finish(self.doc, state, reason)
+
+    def _recover(self) -> tuple[str, str]:
+        sup, rid = self.sup, self.rid
+        if not sup.robot_alive(rid):
+            return "failed", f"robot {rid} is not alive"
+        if not sup.wait_policy_server(sup.s.policy_wait_s):
+            return "failed", "no policy server is alive"
+        ckpt = self.doc.get("checkpoint")
+        if not ckpt:
+            return "failed", "no checkpoint: pass one or set the supervisor's default checkpoint"
+        lockstep = sup.robot_clock(rid) == ClockMode.LOCKSTEP
+        subs = self._subscribe()
+        try:
+            claim = ControlRequest(
+                action=ControlAction.CLAIM, client_id=self.policy_id, source=CommandSource.POLICY
+            )
+            reply = query(sup.z, keys.control(rid), claim, ControlReply, timeout=5.0)
+            if not reply.ok:
+                return "failed", f"control claim refused: {reply.reason}"
+            start = PolicyRunRequest(
+                action=PolicyAction.START, robot_id=rid, checkpoint=ckpt, lockstep=lockstep
+            )
+            try:
+                rep = query(
+                    sup.z,
+                    keys.policy_run(rid),
+                    start,
+                    PolicyRunReply,
+                    timeout=sup.s.start_timeout_s,
+                )
+            except QueryError as err:
+                self._release()
+                return "failed", f"policy start failed: {err}"
+            if not rep.ok:
+                self._release()
+                return "failed", f"policy refused to start: {rep.reason}"
+            sup.set_state(self.doc, "running")
+            return self._watch(subs)
+        finally:
+            for s in subs:
+                s.close()
+
+    def _subscribe(self) -> list:
+        def keep(name):
+            def handler(msg, _key):
+                self._latest[name] = msg
+
+            return handler
+
+        z, rid = self.sup.z, self.rid
+        self.joints = TypedSubscriber(z, keys.joints(rid), JointState, handler="queue", capacity=64)
+        return [
+            self.joints,
+            TypedSubscriber(z, keys.wrench(rid), Wrench, keep("wrench")),
+            TypedSubscriber(z, keys.cmd_joints(rid), JointCommand, keep("cmd")),
+        ]
+
+    def _watch(self, subs) -> tuple[str, str]:
+        sup = self.sup
+        tracker = StageTracker(sup.case_of(self.doc).limits)
+        t0: int | None = None
+        invalid0 = None
+        while True:
+            if self.cancelled.is_set():
+                self._stop_policy()
+                self._release()
+                return "cancelled", "cancelled by request"
+            if not sup.robot_alive(self.rid):
+                self._stop_policy()
+                return "failed", "robot went offline during the recovery"
+            stage = tracker.stage or Stage.PICK
+            if not sup.policy_server_alive():
+                return self._escalate(stage, "policy server went offline", {})
+            ps = sup.policy_status(self.rid)
+            if ps is not None and ps.checkpoint:
+                invalid0 = ps.invalid_outputs if invalid0 is None else invalid0
+                if ps.state == PolicyState.ERROR or ps.invalid_outputs > invalid0:
+                    return self._escalate(
+                        stage,
+                        f"policy output invalid: {ps.error or 'invalid chunk'}",
+                        {"invalid_outputs": ps.invalid_outputs},
+                    )
+            got = self.joints.recv(timeout=0.1)
+            if got is None:
+                continue
+            js = got[0]
+            w = self._latest.get("wrench")
+            if w is None:
+                continue
+            t0 = js.stamp_ns if t0 is None else t0
+            cmd = self._latest.get("cmd")
+            obs = TickObservation(
+                t=(js.stamp_ns - t0) / 1e9,
+                position=np.asarray(js.position),
+                velocity=np.asarray(js.velocity),
+                effort=np.asarray(js.effort),
+                force=np.asarray(w.force),
+                torque=np.asarray(w.torque),
+                command=None if cmd is None else np.asarray(cmd.position),
+            )
+            for ev in tracker.update(obs):
+                if ev.kind == "failed":
+                    return self._escalate(ev.stage, ev.reason, ev.evidence, ev.t)
+                sup.stage_event(self.doc, ev)
+            if tracker.done:
+                self._stop_policy()
+                self._release()
+                return "succeeded", "all stages confirmed"
+
+    # ------------------------------------------------------------------ escalation
+    def _escalate(
+        self, stage: Stage, why: str, evidence: dict, t: float | None = None
+    ) -> tuple[str, str]:
+        sup = self.sup
+        self._stop_policy()
+        self._release()  # no owner: the robot holds position until the operator claims
+        hid = f"h-{uuid.uuid4().hex[:10]}"
+        responses = TypedSubscriber(
+            sup.z, keys.handover_response(self.rid), HandoverResponse, handler="queue"
+        )
+        try:
+            sup.escalate(self.doc, stage, why, evidence, hid, t)
+            req = HandoverRequest(
+                handover_id=hid,
+                recovery_id=self.doc["id"],
+                robot_id=self.rid,
+                why=why[:1024],
+                stage=stage,
+                evidence={
+                    k: v for k, v in evidence.items() if isinstance(v, (int, float, str, bool))
+                },
+            )
+            sup.pub_handover(self.rid).put(req)
+            end = time.monotonic() + sup.s.handover_timeout_s
+            accepted = False
+            while time.monotonic() < end:
+                if self.cancelled.is_set():
+                    return "cancelled", "cancelled during handover"
+                got = responses.recv(timeout=0.2)
+                if got is None or got[0].handover_id != hid:
+                    continue
+                resp = got[0]
+                if resp.status == HandoverStatus.DECLINED:
+                    return "failed", f"operator {resp.operator} declined the handover"
+                if resp.status == HandoverStatus.ACCEPTED and not accepted:
+                    accepted = True
+                    sup.handover_accepted(self.doc, resp.operator)
+                    end = time.monotonic() + sup.s.handover_timeout_s
+                if resp.status == HandoverStatus.FINISHED:
+                    if resp.outcome == Outcome.SUCCESS:
+                        return "resolved_by_operator", f"operator {resp.operator} finished it"
+                    return "failed", f"operator {resp.operator} could not finish ({resp.outcome})"
+            return "failed", "no operator finished the handover in time"
+        finally:
+            responses.close()
+
+    def _stop_policy(self) -> None:
+        req = PolicyRunRequest(action=PolicyAction.STOP, robot_id=self.rid)
+        try:
+            query(self.sup.z, keys.policy_run(self.rid), req, PolicyRunReply, timeout=2.0)
+        except QueryError:
+            pass  # the server is gone: it is not commanding either
+
+    def _release(self) -> None:
+        req = ControlRequest(action=ControlAction.RELEASE, client_id=self.policy_id)
+        try:
+            query(self.sup.z, keys.control(self.rid), req, ControlReply, timeout=2.0)
+        except QueryError:
+            log.warning("could not release %s on %s", self.policy_id, self.rid)

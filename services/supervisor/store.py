@@ -1,0 +1,74 @@
+"""Recovery records in SQLite: they survive supervisor restarts.
+
+One row per recovery; the document (timeline, events, escalation) is JSON. On start,
+records a previous supervisor left active are marked `interrupted`.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from pathlib import Path
+
+ACTIVE = ("pending", "running", "escalated")
+
+
+class RecoveryStore:
+    def __init__(self, path: Path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute(
+            "CREATE TABLE IF NOT EXISTS recoveries ("
+            " id TEXT PRIMARY KEY, robot_id TEXT NOT NULL, state TEXT NOT NULL,"
+            " created_ns INTEGER NOT NULL, doc TEXT NOT NULL)"
+        )
+        self._lock = threading.Lock()
+
+    def mark_interrupted(self) -> list[str]:
+        """Active records of a previous run: interrupted (the robot was left holding)."""
+        out = []
+        for doc in self.list():
+            if doc["state"] in ACTIVE:
+                doc["state"] = "interrupted"
+                doc["reason"] = "supervisor restarted during the recovery; the robot holds"
+                doc["updated_ns"] = time.time_ns()
+                self.save(doc)
+                out.append(doc["id"])
+        return out
+
+    def save(self, doc: dict) -> None:
+        with self._lock:
+            self._db.execute(
+                "INSERT INTO recoveries (id, robot_id, state, created_ns, doc) VALUES (?,?,?,?,?)"
+                " ON CONFLICT(id) DO UPDATE SET state=excluded.state, doc=excluded.doc",
+                (doc["id"], doc["robot_id"], doc["state"], doc["created_ns"], json.dumps(doc)),
+            )
+
+    def get(self, rid: str) -> dict | None:
+        with self._lock:
+            row = self._db.execute("SELECT doc FROM recoveries WHERE id=?", (rid,)).fetchone()
+        return json.loads(row[0]) if row else None
+
+    def list(self, robot_id: str | None = None, limit: int = 100) -> list[dict]:
+        q = "SELECT doc FROM recoveries"
+        args: tuple = ()
+        if robot_id:
+            q += " WHERE robot_id=?"
+            args = (robot_id,)
+        q += " ORDER BY created_ns DESC LIMIT ?"
+        with self._lock:
+            rows = self._db.execute(q, (*args, limit)).fetchall()
+        return [json.loads(r[0]) for r in rows]
+
+    def active_for(self, robot_id: str) -> dict | None:
+        for doc in self.list(robot_id):
+            if doc["state"] in ACTIVE:
+                return doc
+        return None
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()

@@ -1,0 +1,115 @@
+"""End to end over Zenoh and HTTP: a recovery with a tiny FTACT escalates and the operator
+finishes it; killing the policy server mid-recovery escalates at once."""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import pytest
+
+import schemas as s
+from schemas import keys
+from services.fabric import TypedSubscriber
+from sim_robot.judge import StageJudge
+from tests.conftest import free_port, spawn, stop
+from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
+
+RID = "ghost-01"
+TOKEN = "e2e-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+@pytest.fixture
+def stack(router, tmp_path, checkpoint, monkeypatch):  # noqa: F811
+    port = free_port()
+    monkeypatch.setenv("PNR_API_TOKEN", TOKEN)  # the spawned supervisor inherits it
+    procs = [
+        spawn(
+            "-m",
+            "sim_robot",
+            "--connect",
+            router,
+            "--clock",
+            "lockstep",
+            "--scenario",
+            "4",
+            ready="ready",
+            timeout=90,
+        ),
+        spawn("-m", "services.policy_server", "--connect", router, ready="ready", timeout=90),
+        spawn(
+            "-m", "services.teleop", "--scripted", "--connect", router, ready="standby", timeout=90
+        ),
+        spawn(
+            "-m",
+            "services.supervisor",
+            "--connect",
+            router,
+            "--port",
+            str(port),
+            "--db",
+            str(tmp_path / "sup.sqlite"),
+            "--checkpoint",
+            str(checkpoint),
+            ready="ready",
+            timeout=90,
+        ),
+    ]
+    base = f"http://127.0.0.1:{port}"
+    end = time.monotonic() + 30
+    while time.monotonic() < end:
+        try:
+            if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
+                break
+        except httpx.HTTPError:
+            time.sleep(0.2)
+    yield base, procs
+    for p in reversed(procs):
+        stop(p)
+
+
+def wait_state(base: str, rid: str, states, timeout: float) -> dict:
+    end = time.monotonic() + timeout
+    doc = {}
+    while time.monotonic() < end:
+        doc = httpx.get(f"{base}/v1/recoveries/{rid}", timeout=5).json()
+        if doc["state"] in states:
+            return doc
+        time.sleep(0.2)
+    raise AssertionError(f"{rid} never reached {states}: {doc}")
+
+
+def test_tiny_policy_fails_a_stage_and_the_operator_finishes(stack, session):
+    base, _ = stack
+    truth = TypedSubscriber(
+        session, keys.sim_truth(RID), s.SimTruth, handler="queue", capacity=100_000
+    )
+    r = httpx.post(
+        f"{base}/v1/recoveries",
+        json={"robot_id": RID, "case": "fallen_bottle"},
+        headers=AUTH,
+        timeout=10,
+    )
+    assert r.status_code == 202, r.text
+    rid = r.json()["id"]
+    doc = wait_state(base, rid, ("escalated", "resolved_by_operator", "failed"), 120)
+    assert doc["escalation"] is not None, doc
+    assert doc["escalation"]["stage"] == "pick" and doc["escalation"]["why"]
+    doc = wait_state(base, rid, ("resolved_by_operator", "failed"), 180)
+    assert doc["state"] == "resolved_by_operator", doc["reason"]
+    kinds = [e["kind"] for e in doc["events"]]
+    for k in (
+        "created",
+        "stage_started",
+        "stage_failed",
+        "escalated",
+        "handover_accepted",
+        "finished",
+    ):
+        assert k in kinds, kinds
+    time.sleep(3.0)  # the judge wants the bottle standing for 2 s
+    judge = StageJudge()
+    while (got := truth.recv(timeout=0.2)) is not None:
+        result = judge.update(got[0])
+    assert result.success, result.as_dict()  # the bottle stands where the operator put it
