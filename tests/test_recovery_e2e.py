@@ -3,9 +3,11 @@ finishes it; killing the policy server mid-recovery escalates at once."""
 
 from __future__ import annotations
 
+import signal
 import time
 
 import httpx
+import numpy as np
 import pytest
 
 import schemas as s
@@ -20,8 +22,7 @@ TOKEN = "e2e-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
-@pytest.fixture
-def stack(router, tmp_path, checkpoint, monkeypatch):  # noqa: F811
+def start_stack(router, tmp_path, ckpt, monkeypatch, operator: bool):
     port = free_port()
     monkeypatch.setenv("PNR_API_TOKEN", TOKEN)  # the spawned supervisor inherits it
     procs = [
@@ -39,9 +40,6 @@ def stack(router, tmp_path, checkpoint, monkeypatch):  # noqa: F811
         ),
         spawn("-m", "services.policy_server", "--connect", router, ready="ready", timeout=90),
         spawn(
-            "-m", "services.teleop", "--scripted", "--connect", router, ready="standby", timeout=90
-        ),
-        spawn(
             "-m",
             "services.supervisor",
             "--connect",
@@ -51,11 +49,23 @@ def stack(router, tmp_path, checkpoint, monkeypatch):  # noqa: F811
             "--db",
             str(tmp_path / "sup.sqlite"),
             "--checkpoint",
-            str(checkpoint),
+            str(ckpt),
             ready="ready",
             timeout=90,
         ),
     ]
+    if operator:
+        procs.append(
+            spawn(
+                "-m",
+                "services.teleop",
+                "--scripted",
+                "--connect",
+                router,
+                ready="standby",
+                timeout=90,
+            )
+        )
     base = f"http://127.0.0.1:{port}"
     end = time.monotonic() + 30
     while time.monotonic() < end:
@@ -64,6 +74,20 @@ def stack(router, tmp_path, checkpoint, monkeypatch):  # noqa: F811
                 break
         except httpx.HTTPError:
             time.sleep(0.2)
+    return base, procs
+
+
+@pytest.fixture
+def stack(router, tmp_path, checkpoint, monkeypatch):  # noqa: F811
+    base, procs = start_stack(router, tmp_path, checkpoint, monkeypatch, operator=True)
+    yield base, procs
+    for p in reversed(procs):
+        stop(p)
+
+
+@pytest.fixture
+def stack_without_operator(router, tmp_path, checkpoint, monkeypatch):  # noqa: F811
+    base, procs = start_stack(router, tmp_path, checkpoint, monkeypatch, operator=False)
     yield base, procs
     for p in reversed(procs):
         stop(p)
@@ -113,3 +137,29 @@ def test_tiny_policy_fails_a_stage_and_the_operator_finishes(stack, session):
     while (got := truth.recv(timeout=0.2)) is not None:
         result = judge.update(got[0])
     assert result.success, result.as_dict()  # the bottle stands where the operator put it
+
+
+def test_killing_the_policy_server_escalates_and_the_robot_holds(stack_without_operator, session):
+    base, procs = stack_without_operator
+    policy = procs[1]
+    joints = TypedSubscriber(session, keys.joints(RID), s.JointState, handler="latest")
+    r = httpx.post(
+        f"{base}/v1/recoveries",
+        json={"robot_id": RID, "case": "fallen_bottle"},
+        headers=AUTH,
+        timeout=10,
+    )
+    rid = r.json()["id"]
+    wait_state(base, rid, ("running",), 60)
+    time.sleep(2.0)  # the policy is commanding
+    policy.send_signal(signal.SIGKILL)
+    killed = time.monotonic()
+    doc = wait_state(base, rid, ("escalated", "failed"), 10)
+    took = time.monotonic() - killed
+    assert doc["state"] == "escalated" and doc["escalation"]["why"] == "policy server went offline"
+    assert took < 2.0, took  # measured figure: docs/BENCHMARKS.md
+    time.sleep(0.5)
+    before = np.array(joints.recv(timeout=3)[0].position)
+    time.sleep(1.5)
+    after = np.array(joints.recv(timeout=3)[0].position)
+    assert np.max(np.abs(after - before)) < 5e-3  # held: no owner, no motion

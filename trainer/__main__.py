@@ -1,13 +1,17 @@
 """`python -m trainer`: trains FTACT and the ACT baseline with lerobot and evaluates them in
 simulation.
 
-`train` is built; `eval` and `table` are not yet (they need the policy server).
+train (stock lerobot-train with a preset), eval (lockstep sim through the policy
+server, judged by sim truth), table (docs/RESULTS.md from stored evaluations).
 """
 
+import json
 from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from services.fabric.cli import setup_logging
 
 app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
 
@@ -57,18 +61,104 @@ def train_cmd(
     typer.echo(f"loss curve: {out / 'loss.png'}")
 
 
+def _eval_one(
+    checkpoint: Path,
+    split: str,
+    trials: int,
+    seed: int,
+    max_sim_s: float,
+    connect: str | None,
+    out: Path,
+) -> dict:
+    from rich.progress import Progress
+
+    from trainer.evaluate import EvalRequest, evaluate
+
+    req = EvalRequest(
+        checkpoint,
+        split,
+        trials,
+        seed,
+        max_sim_s,
+        connect=connect,
+        log_dir=out.parent / "eval_logs",
+    )
+    with Progress(transient=True) as bar:
+        task = bar.add_task(f"{checkpoint.name} {split}", total=trials)
+        result = evaluate(req, progress=lambda _t: bar.advance(task))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2))
+    return result
+
+
 @app.command("eval")
-def eval_cmd() -> None:
-    """Evaluate a checkpoint in lockstep simulation (not built yet: issue 6)."""
-    typer.echo("trainer eval: not built yet (issue 6)", err=True)
-    raise typer.Exit(2)
+def eval_cmd(
+    checkpoint: Annotated[Path, typer.Option(help="A pretrained_model folder.")],
+    split: Annotated[str, typer.Option(help="trained or untrained bottles.")] = "trained",
+    trials: Annotated[int, typer.Option(help="Trials (seeds seed..seed+N-1).")] = 50,
+    seed: Annotated[int, typer.Option(help="First scenario seed.")] = 0,
+    max_sim_s: Annotated[float, typer.Option(help="Time limit per trial (sim seconds).")] = 45.0,
+    out: Annotated[Path | None, typer.Option(help="JSON file (default runs/evals/...).")] = None,
+    compare: Annotated[
+        Path | None, typer.Option(help="A second checkpoint, evaluated on the same seeds.")
+    ] = None,
+    connect: Annotated[str | None, typer.Option(help="Use a running stack at this router.")] = None,
+) -> None:
+    """Evaluate a checkpoint in lockstep simulation; print the paper's Table I format."""
+    from trainer.report import compare as compare_md
+    from trainer.report import details, table
+
+    if split not in ("trained", "untrained"):
+        raise typer.BadParameter("--split must be trained or untrained")
+    if trials < 1:
+        raise typer.BadParameter("--trials must be >= 1")
+    for ck in (checkpoint, compare):
+        if ck is not None and not (ck / "config.json").is_file():
+            raise typer.BadParameter(f"no checkpoint at {ck} (config.json missing)")
+    setup_logging("warning")
+    stem = f"{checkpoint.parent.parent.parent.name}_{split}_s{seed}_n{trials}"
+    out = out or Path("runs/evals") / f"{stem}.json"
+    results = [_eval_one(checkpoint, split, trials, seed, max_sim_s, connect, out)]
+    if compare is not None:
+        other = out.with_name(out.stem + "_compare.json")
+        results.append(_eval_one(compare, split, trials, seed, max_sim_s, connect, other))
+    typer.echo(table(results))
+    for r in results:
+        typer.echo(details(r))
+    if compare is not None:
+        typer.echo("")
+        typer.echo(compare_md(results[0], results[1]))
+    typer.echo(f"written: {out}")
 
 
 @app.command("table")
-def table_cmd() -> None:
-    """Regenerate docs/RESULTS.md (not built yet: issue 6)."""
-    typer.echo("trainer table: not built yet (issue 6)", err=True)
-    raise typer.Exit(2)
+def table_cmd(
+    evals: Annotated[Path, typer.Option(help="Folder of eval JSONs.")] = Path("runs/evals"),
+    out: Annotated[Path, typer.Option(help="Markdown file to write.")] = Path("docs/RESULTS.md"),
+    ft_episode: Annotated[
+        Path | None, typer.Option(help="A successful episode MCAP for the F/T figure.")
+    ] = None,
+) -> None:
+    """Regenerate docs/RESULTS.md from stored eval JSONs (Table I, F/T plot, provenance)."""
+    from trainer.report import results_markdown
+
+    files = sorted(evals.glob("*.json")) if evals.is_dir() else []
+    results = [json.loads(f.read_text()) for f in files]
+    figure = None
+    if ft_episode is not None:
+        from recorder.plot import plot_episode
+
+        png = out.parent / "results_ft.png"
+        plot_episode(ft_episode, png)
+        figure = png.name
+    commands = [
+        f"python -m trainer eval --checkpoint {r['checkpoint']} --split {r['split']} "
+        f"--trials {r['summary']['trials']} --seed {r['seed']}"
+        for r in results
+    ]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(results_markdown(results, commands, figure))
+    typer.echo(f"{out}: {len(results)} evaluations")
 
 
 if __name__ == "__main__":

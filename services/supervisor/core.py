@@ -89,6 +89,13 @@ class Supervisor:
         st = self._robot.get(rid)
         return st.clock if st else None
 
+    def wait_robot_clock(self, rid: str, timeout: float) -> ClockMode | None:
+        """The robot's clock from its status (1 Hz): wait for one if none was seen yet."""
+        end = time.monotonic() + timeout
+        while rid not in self._robot and time.monotonic() < end:
+            time.sleep(0.05)
+        return self.robot_clock(rid)
+
     def policy_server_alive(self) -> bool:
         return bool(self.watcher.alive("policy_server"))
 

@@ -82,7 +82,7 @@ class RecoveryRun:
         ckpt = self.doc.get("checkpoint")
         if not ckpt:
             return "failed", "no checkpoint: pass one or set the supervisor's default checkpoint"
-        lockstep = sup.robot_clock(rid) == ClockMode.LOCKSTEP
+        lockstep = sup.wait_robot_clock(rid, 3.0) == ClockMode.LOCKSTEP
         subs = self._subscribe()
         try:
             claim = ControlRequest(
@@ -186,7 +186,8 @@ class RecoveryRun:
         self, stage: Stage, why: str, evidence: dict, t: float | None = None
     ) -> tuple[str, str]:
         sup = self.sup
-        self._stop_policy()
+        if sup.policy_server_alive():
+            self._stop_policy()
         self._release()  # no owner: the robot holds position until the operator claims
         hid = f"h-{uuid.uuid4().hex[:10]}"
         responses = TypedSubscriber(
@@ -231,7 +232,7 @@ class RecoveryRun:
     def _stop_policy(self) -> None:
         req = PolicyRunRequest(action=PolicyAction.STOP, robot_id=self.rid)
         try:
-            query(self.sup.z, keys.policy_run(self.rid), req, PolicyRunReply, timeout=2.0)
+            query(self.sup.z, keys.policy_run(self.rid), req, PolicyRunReply, timeout=1.0)
         except QueryError:
             pass  # the server is gone: it is not commanding either
 

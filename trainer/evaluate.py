@@ -1,0 +1,254 @@
+"""Simulated evaluation: a checkpoint through the policy server on the lockstep sim robot.
+
+Each trial: reset the scenario from its seed, claim control for the policy, start it
+in lockstep, and judge with the ground-truth stage judge until success, failure or
+the time limit; the supervisor's stage detectors run beside it on the same ticks, so
+their escalation decision can be compared with the truth. Trials use seeds
+seed, seed+1, ... so two checkpoints meet identical scenarios.
+"""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from recorder.collect import _free_port, _spawn
+from schemas import (
+    CommandSource,
+    ControlAction,
+    ControlReply,
+    ControlRequest,
+    JointCommand,
+    JointState,
+    PolicyAction,
+    PolicyRunReply,
+    PolicyRunRequest,
+    SimResetReply,
+    SimResetRequest,
+    SimTruth,
+    Stage,
+    Wrench,
+    keys,
+)
+from services.fabric import LivelinessWatcher, TypedSubscriber, ZenohSettings, open_session, query
+from services.stages import StageTracker, TickObservation
+from sim_robot.judge import StageJudge
+from trainer.stats import wilson
+
+log = logging.getLogger(__name__)
+STAGES = [s.value for s in Stage]
+
+
+@dataclass
+class EvalRequest:
+    checkpoint: Path
+    split: str = "trained"
+    trials: int = 50
+    seed: int = 0
+    max_sim_s: float = 45.0
+    robot_id: str = "ghost-01"
+    connect: str | None = None  # a running stack (router endpoint); default: start one
+    log_dir: Path | None = None
+
+
+def run_trial(z, rid: str, checkpoint: str, seed: int, split: str, max_sim_s: float) -> dict:
+    reply = query(
+        z, keys.sim_reset(rid), SimResetRequest(seed=seed, split=split), SimResetReply, timeout=30.0
+    )
+    if not reply.ok:
+        raise RuntimeError(f"reset failed: {reply.reason}")
+    latest: dict = {}
+
+    def keep(name):
+        def handler(msg, _key):
+            latest[name] = msg
+
+        return handler
+
+    joints = TypedSubscriber(z, keys.joints(rid), JointState, handler="queue", capacity=100_000)
+    truth = TypedSubscriber(z, keys.sim_truth(rid), SimTruth, handler="queue", capacity=100_000)
+    subs = [
+        joints,
+        truth,
+        TypedSubscriber(z, keys.wrench(rid), Wrench, keep("wrench")),
+        TypedSubscriber(z, keys.cmd_joints(rid), JointCommand, keep("cmd")),
+    ]
+    policy_id = keys.policy_client_id(rid)
+    judge, tracker = StageJudge(), StageTracker()
+    t0 = None
+    wall = time.monotonic()
+    try:
+        claim = ControlRequest(
+            action=ControlAction.CLAIM, client_id=policy_id, source=CommandSource.POLICY
+        )
+        assert query(z, keys.control(rid), claim, ControlReply, timeout=5.0).ok
+        start = PolicyRunRequest(
+            action=PolicyAction.START, robot_id=rid, checkpoint=checkpoint, lockstep=True
+        )
+        rep = query(z, keys.policy_run(rid), start, PolicyRunReply, timeout=120.0)
+        if not rep.ok:
+            raise RuntimeError(f"policy refused to start: {rep.reason}")
+        sim_t = 0.0
+        while sim_t < max_sim_s:
+            got = joints.recv(timeout=2.0)
+            if got is None:
+                raise RuntimeError("the robot stopped publishing joint states")
+            js = got[0]
+            t0 = js.stamp_ns if t0 is None else t0
+            sim_t = (js.stamp_ns - t0) / 1e9
+            w, cmd = latest.get("wrench"), latest.get("cmd")
+            if w is not None and not tracker.done:
+                tracker.update(
+                    TickObservation(
+                        t=sim_t,
+                        position=np.asarray(js.position),
+                        velocity=np.asarray(js.velocity),
+                        effort=np.asarray(js.effort),
+                        force=np.asarray(w.force),
+                        torque=np.asarray(w.torque),
+                        command=None if cmd is None else np.asarray(cmd.position),
+                    )
+                )
+            while (tr := truth.recv(timeout=0)) is not None:
+                result = judge.update(tr[0])
+            if judge.result.failure or judge.result.success:
+                break
+    finally:
+        stop = PolicyRunRequest(action=PolicyAction.STOP, robot_id=rid)
+        try:
+            query(z, keys.policy_run(rid), stop, PolicyRunReply, timeout=5.0)
+            query(
+                z,
+                keys.control(rid),
+                ControlRequest(action=ControlAction.RELEASE, client_id=policy_id),
+                ControlReply,
+                timeout=5.0,
+            )
+        finally:
+            for s in subs:
+                s.close()
+    result = judge.result
+    return {
+        "seed": seed,
+        "success": result.success,
+        "stages": dict(result.stages),
+        "failure": result.failure or (None if result.success else "time limit"),
+        "sim_s": round(sim_t, 3),
+        "wall_s": round(time.monotonic() - wall, 2),
+        "escalated": tracker.failure is not None,
+        "escalation_stage": tracker.failure.stage.value if tracker.failure else None,
+        "escalation_reason": tracker.failure.reason if tracker.failure else None,
+        "detected": dict(tracker.confirmed),
+    }
+
+
+def summarize(trials: list[dict]) -> dict:
+    n = len(trials)
+    stages = {}
+    for st in STAGES:
+        k = sum(t["stages"][st] is not None for t in trials)
+        lo, hi = wilson(k, n)
+        times = [t["stages"][st] for t in trials if t["stages"][st] is not None]
+        stages[st] = {
+            "success": k,
+            "rate": k / n if n else 0.0,
+            "ci95": [lo, hi],
+            "mean_time_s": float(np.mean(times)) if times else None,
+        }
+    total = sum(t["success"] for t in trials)
+    lo, hi = wilson(total, n)
+    failed = [not t["success"] for t in trials]
+    esc = [t["escalated"] for t in trials]
+    return {
+        "trials": n,
+        "stages": stages,
+        "total": {"success": total, "rate": total / n if n else 0.0, "ci95": [lo, hi]},
+        "escalation_vs_truth": {
+            "escalated_and_failed": sum(e and f for e, f in zip(esc, failed, strict=True)),
+            "escalated_but_succeeded": sum(e and not f for e, f in zip(esc, failed, strict=True)),
+            "missed_failure": sum(f and not e for e, f in zip(esc, failed, strict=True)),
+            "quiet_and_succeeded": sum(not e and not f for e, f in zip(esc, failed, strict=True)),
+        },
+    }
+
+
+def evaluate(req: EvalRequest, progress=None) -> dict:
+    children: list[subprocess.Popen] = []
+    log_dir = req.log_dir or Path("runs/eval_logs")
+    log_dir.mkdir(parents=True, exist_ok=True)
+    endpoint = req.connect or f"tcp/127.0.0.1:{_free_port()}"
+    rid = req.robot_id
+    try:
+        if req.connect is None:
+            children.append(
+                _spawn(["-m", "deploy", "router", "--listen", endpoint], log_dir, "router")
+            )
+            children.append(
+                _spawn(
+                    [
+                        "-m",
+                        "sim_robot",
+                        "--connect",
+                        endpoint,
+                        "--robot-id",
+                        rid,
+                        "--clock",
+                        "lockstep",
+                        "--split",
+                        req.split,
+                        "--scenario",
+                        str(req.seed),
+                    ],
+                    log_dir,
+                    "sim_robot",
+                )
+            )
+            children.append(
+                _spawn(
+                    ["-m", "services.policy_server", "--connect", endpoint],
+                    log_dir,
+                    "policy_server",
+                )
+            )
+        z = open_session(ZenohSettings(connect=[endpoint]))
+        watcher = LivelinessWatcher(z)
+        for kind, ident in (("sim_robot", rid), ("policy_server", "policy-server")):
+            if not watcher.wait_for(kind, ident, timeout=120):
+                raise RuntimeError(f"{kind} {ident} did not come up (logs in {log_dir})")
+        trials = []
+        for i in range(req.trials):
+            trials.append(
+                run_trial(
+                    z,
+                    rid,
+                    str(Path(req.checkpoint).resolve()),
+                    req.seed + i,
+                    req.split,
+                    req.max_sim_s,
+                )
+            )
+            if progress:
+                progress(trials[-1])
+        watcher.close()
+        z.close()
+    finally:
+        for c in reversed(children):
+            c.terminate()
+        for c in children:
+            try:
+                c.wait(15)
+            except subprocess.TimeoutExpired:
+                c.kill()
+    return {
+        "checkpoint": str(Path(req.checkpoint).resolve()),
+        "split": req.split,
+        "seed": req.seed,
+        "max_sim_s": req.max_sim_s,
+        "summary": summarize(trials),
+        "trials": trials,
+    }
