@@ -156,6 +156,7 @@ def test_killing_the_policy_server_escalates_and_the_robot_holds(stack_without_o
     killed = time.monotonic()
     doc = wait_state(base, rid, ("escalated", "failed"), 10)
     took = time.monotonic() - killed
+    print(f"escalated {took * 1e3:.0f} ms after SIGKILL of the policy server")
     assert doc["state"] == "escalated" and doc["escalation"]["why"] == "policy server went offline"
     assert took < 2.0, took  # measured figure: docs/BENCHMARKS.md
     time.sleep(0.5)

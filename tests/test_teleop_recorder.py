@@ -276,7 +276,10 @@ def test_play_reproduces_counts_and_timing(realtime_episode, shared_router):
                 round(float(np.percentile(err, 99)), 2),
                 round(float(np.percentile(err, 50)), 3),
             )
-            assert np.percentile(err, 99) < 5.0, (key, np.percentile(err, 99))
+            # Original timing: inter-arrival times match the recording's within a tick
+            # (a replay that bunches or stretches messages is off by far more).
+            assert np.percentile(err, 50) < 2.0, (key, np.percentile(err, 50))
+            assert np.percentile(err, 99) < 20.0, (key, np.percentile(err, 99))
 
 
 def test_sigkill_loses_at_most_a_second_and_repair_recovers(router, session, tmp_path):

@@ -25,6 +25,7 @@ def train_cmd(
     repo_id: Annotated[str, typer.Option(help="The dataset's repo id.")] = "local/pnr",
     steps: Annotated[int | None, typer.Option(help="Override the preset's steps.")] = None,
     batch_size: Annotated[int | None, typer.Option(help="Override the batch size.")] = None,
+    log_freq: Annotated[int | None, typer.Option(help="Override the log interval.")] = None,
     device: Annotated[
         str | None, typer.Option(help="cuda, cpu (default: cuda if present).")
     ] = None,
@@ -47,6 +48,7 @@ def train_cmd(
         repo_id=repo_id,
         steps=steps,
         batch_size=batch_size,
+        log_freq=log_freq,
         device=device,
         imagenet=imagenet,
         resume=resume,

@@ -33,6 +33,7 @@ class TrainRequest:
     repo_id: str = "local/pnr"
     steps: int | None = None
     batch_size: int | None = None
+    log_freq: int | None = None
     device: str | None = None  # default: cuda when present
     imagenet: bool = False
     resume: bool = False
@@ -83,7 +84,7 @@ def lerobot_args(req: TrainRequest, preset: Preset, device: str, layout: str) ->
         f"--batch_size={req.batch_size or preset.batch_size}",
         f"--num_workers={preset.num_workers}",
         f"--save_freq={min(preset.save_freq, req.steps or preset.steps)}",
-        f"--log_freq={preset.log_freq}",
+        f"--log_freq={req.log_freq or preset.log_freq}",
         f"--seed={req.seed}",
     ]
     if req.imagenet:
