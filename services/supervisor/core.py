@@ -249,8 +249,10 @@ class Supervisor:
         self.event(doc, RecoveryEventKind.HANDOVER_ACCEPTED, message=f"operator {operator}")
 
     def finish(self, doc: dict, state: str, reason: str) -> None:
-        self.set_state(doc, state, reason)
-        self.event(doc, RecoveryEventKind.FINISHED, message=reason)
+        with self._lock:  # state and its `finished` event are stored together
+            doc["state"] = state
+            doc["reason"] = reason
+            self.event(doc, RecoveryEventKind.FINISHED, message=reason)
         self.m_finished.labels(state).inc()
         self.m_active.dec()
         log.info("recovery %s on %s: %s (%s)", doc["id"], doc["robot_id"], state, reason)

@@ -56,6 +56,7 @@ class RecoveryRun:
         self.policy_id = keys.policy_client_id(self.rid)
         self.cancelled = threading.Event()
         self._latest: dict[str, object] = {}
+        self._started_ns = 0
         self.thread = threading.Thread(target=self._run, daemon=True, name=f"rec-{doc['id']}")
 
     def start(self) -> None:
@@ -108,6 +109,7 @@ class RecoveryRun:
             if not rep.ok:
                 self._release()
                 return "failed", f"policy refused to start: {rep.reason}"
+            self._started_ns = time.time_ns()
             sup.set_state(self.doc, "running")
             return self._watch(subs)
         finally:
@@ -133,7 +135,6 @@ class RecoveryRun:
         sup = self.sup
         tracker = StageTracker(sup.case_of(self.doc).limits)
         t0: int | None = None
-        invalid0 = None
         while True:
             if self.cancelled.is_set():
                 self._stop_policy()
@@ -146,9 +147,8 @@ class RecoveryRun:
             if not sup.policy_server_alive():
                 return self._escalate(stage, "policy server went offline", {})
             ps = sup.policy_status(self.rid)
-            if ps is not None and ps.checkpoint:
-                invalid0 = ps.invalid_outputs if invalid0 is None else invalid0
-                if ps.state == PolicyState.ERROR or ps.invalid_outputs > invalid0:
+            if ps is not None and ps.stamp_ns >= self._started_ns:  # not an earlier run's
+                if ps.state == PolicyState.ERROR or ps.invalid_outputs > 0:  # a fresh runner
                     return self._escalate(
                         stage,
                         f"policy output invalid: {ps.error or 'invalid chunk'}",
