@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.bench_policy import raw_predict
 from recorder.convert import ConvertOptions, convert
 from tests import synthetic_episode as syn
 from tests.conftest import ROOT
@@ -75,7 +76,7 @@ def main() -> None:
         updt = np.mean([u for u, _ in steady])
         data = np.mean([d for _, d in steady])
         ckpt = work / "run" / "checkpoints" / "last" / "pretrained_model"
-        lat = inference(ckpt, device, args.chunks)
+        lat = raw_predict(ckpt, args.chunks, device, threads=None, warmup=3)
         print(
             f"card: {card}; device {device}; paper preset, batch {args.batch_size}, "
             f"{args.steps} steps (lerobot log every {log_every})"
@@ -90,38 +91,6 @@ def main() -> None:
         )
     finally:
         shutil.rmtree(work, ignore_errors=True)
-
-
-def inference(ckpt: Path, device: str, n: int) -> np.ndarray:
-    import time
-
-    import torch
-    from lerobot.policies.act.modeling_act import ACTPolicy
-    from lerobot.policies.factory import make_pre_post_processors
-
-    pol = ACTPolicy.from_pretrained(ckpt)
-    pol.config.device = device
-    pol.to(device).eval()
-    pre, post = make_pre_post_processors(
-        pol.config,
-        pretrained_path=str(ckpt),
-        preprocessor_overrides={"device_processor": {"device": device}},
-    )
-    obs = {
-        "observation.state": torch.zeros(16),
-        "task": "x",
-        "observation.images.head": torch.rand(3, 480, 640),
-        "observation.images.gripper": torch.rand(3, 480, 640),
-    }
-    out = []
-    for _ in range(n + 3):
-        t = time.perf_counter()
-        with torch.inference_mode():
-            post(pol.predict_action_chunk(pre(dict(obs))))
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-        out.append((time.perf_counter() - t) * 1e3)
-    return np.array(out[3:])
 
 
 if __name__ == "__main__":

@@ -63,27 +63,41 @@ def make_checkpoint(work: Path, preset: str) -> Path:
     return work / "run" / "checkpoints" / "last" / "pretrained_model"
 
 
-def raw_predict(ckpt: Path, n: int) -> np.ndarray:
-    """lerobot alone: preprocessor + predict_action_chunk + postprocessor, ms per chunk."""
+def raw_predict(
+    ckpt: Path, n: int, device: str = "cpu", threads: int | None = 2, warmup: int = 2
+) -> np.ndarray:
+    """lerobot alone: preprocessor + predict_action_chunk + postprocessor, ms per chunk.
+
+    Inputs are zeros for the state and random images of the checkpoint's shapes.
+    """
     import torch
     from lerobot.policies.act.modeling_act import ACTPolicy
     from lerobot.policies.factory import make_pre_post_processors
 
-    torch.set_num_threads(2)
+    if threads:
+        torch.set_num_threads(threads)
     pol = ACTPolicy.from_pretrained(ckpt)
-    pol.eval()
-    pre, post = make_pre_post_processors(pol.config, pretrained_path=str(ckpt))
-    obs = {"observation.state": torch.zeros(16), "task": "x"}
+    pol.config.device = device
+    pol.to(device).eval()
+    pre, post = make_pre_post_processors(
+        pol.config,
+        pretrained_path=str(ckpt),
+        preprocessor_overrides={"device_processor": {"device": device}},
+    )
+    state = pol.config.input_features["observation.state"].shape[0]
+    obs = {"observation.state": torch.zeros(state), "task": "x"}
     for key, f in pol.config.input_features.items():
         if key.startswith("observation.images."):
             obs[key] = torch.rand(*f.shape)
     out = []
-    for _ in range(n):
+    for _ in range(n + warmup):
         t = time.perf_counter()
         with torch.inference_mode():
             post(pol.predict_action_chunk(pre(dict(obs))))
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
         out.append((time.perf_counter() - t) * 1e3)
-    return np.array(out[2:])
+    return np.array(out[warmup:])
 
 
 def detector_cost(episode: Path) -> np.ndarray:
@@ -170,7 +184,7 @@ def main() -> None:
             js = {tick: t for t, tick in arrivals["js"]}
             lat = [t - js[tick] for t, tick in arrivals["cmd"] if tick in js]
         period = np.diff(cmd) * 1e3
-        raw = raw_predict(ckpt, 30)
+        raw = raw_predict(ckpt, 28)
         print(
             f"machine: {platform.node()} {platform.machine()}, preset {args.preset} "
             f"({PRESETS[args.preset].image_size[0]}x{PRESETS[args.preset].image_size[1]}), "

@@ -49,18 +49,10 @@ def observations(ep: Episode, al: Aligned) -> list[TickObservation]:
     for k in range(len(al)):
         js = ep.joints.values[al.joints[k]]
         w = ep.wrench.values[al.wrench[k]]
-        out.append(
-            TickObservation(
-                t=(int(al.ticks[k]) - t0) / 1e9,
-                position=np.asarray(js.position),
-                velocity=np.asarray(js.velocity),
-                effort=np.asarray(js.effort),
-                force=np.asarray(w.force),
-                torque=np.asarray(w.torque),
-                command=prev_cmd,  # at tick k the robot is still executing tick k-1's command
-            )
-        )
-        prev_cmd = np.asarray(ep.commands.values[al.action[k]].position)
+        t = (int(al.ticks[k]) - t0) / 1e9
+        # At tick k the robot is still executing tick k-1's command.
+        out.append(TickObservation.from_messages(t, js, w, prev_cmd))
+        prev_cmd = ep.commands.values[al.action[k]]
     return out
 
 

@@ -103,19 +103,9 @@ def run_trial(z, rid: str, checkpoint: str, seed: int, split: str, max_sim_s: fl
             sim_t = (js.stamp_ns - t0) / 1e9
             w, cmd = latest.get("wrench"), latest.get("cmd")
             if w is not None and not tracker.done:
-                tracker.update(
-                    TickObservation(
-                        t=sim_t,
-                        position=np.asarray(js.position),
-                        velocity=np.asarray(js.velocity),
-                        effort=np.asarray(js.effort),
-                        force=np.asarray(w.force),
-                        torque=np.asarray(w.torque),
-                        command=None if cmd is None else np.asarray(cmd.position),
-                    )
-                )
+                tracker.update(TickObservation.from_messages(sim_t, js, w, cmd))
             while (tr := truth.recv(timeout=0)) is not None:
-                result = judge.update(tr[0])
+                judge.update(tr[0])
             if judge.result.failure or judge.result.success:
                 break
     finally:

@@ -75,6 +75,19 @@ class TickObservation:
     torque: np.ndarray  # (3,)
     command: np.ndarray | None = None  # (10,) the joint command in force, if any
 
+    @classmethod
+    def from_messages(cls, t: float, joints, wrench, command=None) -> TickObservation:
+        """From a JointState, the latest Wrench and the command in force (or None)."""
+        return cls(
+            t=t,
+            position=np.asarray(joints.position),
+            velocity=np.asarray(joints.velocity),
+            effort=np.asarray(joints.effort),
+            force=np.asarray(wrench.force),
+            torque=np.asarray(wrench.torque),
+            command=None if command is None else np.asarray(command.position),
+        )
+
 
 @dataclass
 class StageEvent:

@@ -15,8 +15,6 @@ import time
 import uuid
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from schemas import (
     ClockMode,
     CommandSource,
@@ -162,15 +160,8 @@ class RecoveryRun:
             if w is None:
                 continue
             t0 = js.stamp_ns if t0 is None else t0
-            cmd = self._latest.get("cmd")
-            obs = TickObservation(
-                t=(js.stamp_ns - t0) / 1e9,
-                position=np.asarray(js.position),
-                velocity=np.asarray(js.velocity),
-                effort=np.asarray(js.effort),
-                force=np.asarray(w.force),
-                torque=np.asarray(w.torque),
-                command=None if cmd is None else np.asarray(cmd.position),
+            obs = TickObservation.from_messages(
+                (js.stamp_ns - t0) / 1e9, js, w, self._latest.get("cmd")
             )
             for ev in tracker.update(obs):
                 if ev.kind == "failed":
