@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -33,24 +34,133 @@ def router(
 
 @app.command()
 def up(
-    robots: int = typer.Option(1, help="Number of simulated robots."),
-    port: int = typer.Option(8000, help="Supervisor REST port."),
+    robots: Annotated[int, typer.Option(min=1, max=9, help="Number of simulated robots.")] = 1,
+    port: Annotated[int, typer.Option(help="Supervisor REST port.")] = 8000,
+    router_port: Annotated[int, typer.Option(help="Zenoh router port on loopback.")] = 7447,
+    clock: Annotated[str, typer.Option(help="realtime (hardware-like) or lockstep.")] = "realtime",
+    data: Annotated[Path, typer.Option(help="Episodes, logs and the supervisor's records.")] = Path(
+        "data"
+    ),
+    checkpoint: Annotated[
+        Path | None, typer.Option(help="Default FTACT checkpoint (else the best under runs/).")
+    ] = None,
+    cameras: Annotated[bool, typer.Option("--cameras/--no-cameras")] = True,
 ) -> None:
-    """Start the embedded stack as supervised child processes (not built yet: issue 8)."""
-    typer.echo("deploy up: not built yet (issue 8); `python -m deploy router` runs the router")
-    raise typer.Exit(2)
+    """Start the embedded stack as supervised child processes until Ctrl-C.
+
+    Router, sim robot(s), recorder and scripted operator (standby) per robot, one
+    policy server, the supervisor. A crashed child restarts with backoff.
+    """
+    import os
+    import secrets
+    import signal
+    import threading
+
+    from deploy.demo import find_checkpoint
+    from deploy.launcher import Launcher
+    from deploy.stack import embedded_stack, router_service, stack_env
+
+    if clock not in ("realtime", "lockstep"):
+        raise typer.BadParameter("clock must be realtime or lockstep")
+    console = Console()
+    if checkpoint is None and (best := find_checkpoint(Path("runs"))) is not None:
+        checkpoint = best[0]
+    endpoint = f"tcp/127.0.0.1:{router_port}"
+    services = [
+        router_service(endpoint),
+        *embedded_stack(
+            robots, port, data, str(checkpoint) if checkpoint else None, clock, cameras=cameras
+        ),
+    ]
+    token = os.environ.get("PNR_API_TOKEN") or secrets.token_urlsafe(16)
+    launcher = Launcher(
+        services,
+        data / "logs",
+        env={"PNR_API_TOKEN": token, **stack_env(services, endpoint)},
+        on_event=lambda name, text: console.print(
+            f"[dim]{time.strftime('%H:%M:%S')}[/dim] {name}: {text}"
+        ),
+    )
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    launcher.start(wait=False)
+    try:
+        launcher.wait_ready(180)
+        console.print(
+            f"[bold green]stack up[/bold green]: Zenoh {endpoint}, REST http://127.0.0.1:{port}/docs"
+        )
+        if not os.environ.get("PNR_API_TOKEN"):
+            console.print(f"API token (PNR_API_TOKEN was unset): {token}")
+        console.print(
+            "default checkpoint: "
+            + (
+                str(checkpoint)
+                if checkpoint
+                else "none (POST /v1/recoveries must name one; train one, see README)"
+            )
+        )
+        console.print(f"logs: {data / 'logs'}; Ctrl-C stops everything")
+    except TimeoutError as err:
+        console.print(f"[red]{err}[/red]")
+        stop.set()
+    stop.wait()
+    console.print("stopping ...")
+    codes = launcher.stop()
+    bad = {k: v for k, v in codes.items() if v not in (0, None, -15)}
+    console.print("stopped" + (f"; unclean exits: {bad}" if bad else " cleanly"))
 
 
 @app.command()
 def demo(
-    out: Annotated[Path, typer.Option(help="Folder for the demo's episode files.")] = DEMO_OUT,
-    seed: Annotated[int, typer.Option(help="Scenario seed.")] = 0,
+    out: Annotated[Path, typer.Option(help="Episodes, logs, plots and records.")] = DEMO_OUT,
+    checkpoint: Annotated[
+        Path | None, typer.Option(help="FTACT pretrained_model folder (else the best under runs/).")
+    ] = None,
+    runs: Annotated[Path, typer.Option(help="Where trained runs are looked for.")] = Path("runs"),
+    seed: Annotated[int, typer.Option(help="Scenario seed of the fallen bottle.")] = 4,
+    port: Annotated[int, typer.Option(help="Supervisor REST port.")] = 8000,
+    router_port: Annotated[int, typer.Option(help="Zenoh router port on loopback.")] = 7447,
 ) -> None:
-    """The main job: the embedded stack and one recorded PnR (the recovery lands later)."""
-    from deploy.demo import run_demo
+    """The main job: the embedded stack, a REST-triggered PnR recovery, live stages, a summary."""
+    from deploy.demo import DemoOptions, run_demo
 
     setup_logging("warning")
-    sys.exit(run_demo(out, seed, Console()))
+    opts = DemoOptions(out, runs, checkpoint, seed, port, router_port)
+    sys.exit(run_demo(opts, Console()))
+
+
+@app.command("secrets")
+def secrets_cmd(
+    out: Annotated[
+        Path, typer.Option(help="Folder for the CA, certificates and passwords.")
+    ] = Path("deploy/secrets"),
+    host: Annotated[
+        list[str] | None, typer.Option(help="Router host names (default localhost, zenoh).")
+    ] = None,
+) -> None:
+    """Make the store router's TLS certificates and one Zenoh password per service."""
+    from deploy.secrets import DEFAULT_HOSTS, make_secrets
+
+    users = make_secrets(out, tuple(host) if host else DEFAULT_HOSTS)
+    typer.echo(f"wrote {out}: ca.pem, router.pem/key, users.txt ({len(users)} users), compose.env")
+
+
+@app.command()
+def health(
+    kind: Annotated[str, typer.Argument(help="Liveliness kind: sim_robot, recorder, teleop, ...")],
+    id: Annotated[str, typer.Argument(help="Liveliness id, e.g. ghost-01.")],
+    settings_of: Annotated[
+        str, typer.Option(help="Use this module's Zenoh settings (its PNR_..._ZENOH__ env).")
+    ] = "deploy",
+    timeout: Annotated[float, typer.Option(help="Seconds to wait for the token.")] = 5.0,
+) -> None:
+    """Exit 0 when alive/KIND/ID is declared (a container health check)."""
+    from deploy.health import is_alive
+
+    ok = is_alive(kind, id, settings_of, timeout)
+    typer.echo(f"alive/{kind}/{id}: {'alive' if ok else 'not seen'}")
+    raise typer.Exit(0 if ok else 1)
 
 
 if __name__ == "__main__":

@@ -86,6 +86,11 @@ def policy_client_id(rid: str) -> str:
     return f"policy-{check_id(rid)}"
 
 
+def teleop_client_id(rid: str) -> str:
+    """The control client id the teleop bridge commands robot `rid` as (by default)."""
+    return f"teleop-{check_id(rid)}"
+
+
 def supervisor_recovery(rid: str) -> str:
     return f"supervisor/{check_id(rid)}/recovery"
 

@@ -38,6 +38,13 @@ class ZenohSettings(BaseModel):
     )
     multicast_scouting: bool = False
     connect_timeout_ms: int = 5000
+    username: str | None = Field(
+        default=None, description="user/password authentication at a secured router"
+    )
+    password: str | None = Field(default=None, repr=False)
+    tls_root_ca: Path | None = Field(
+        default=None, description="CA certificate that signed the router's TLS certificate"
+    )
 
 
 def _insert(conf: zenoh.Config, key: str, value: object) -> None:
@@ -55,6 +62,7 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
             _insert(conf, "connect/endpoints", settings.connect)
         if settings.listen is not None:
             _insert(conf, "listen/endpoints", settings.listen)
+        _credentials(conf, settings)
         return conf
 
     conf = zenoh.Config()
@@ -79,7 +87,17 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         "connect/retry",
         {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2},
     )
+    _credentials(conf, settings)
     return conf
+
+
+def _credentials(conf: zenoh.Config, settings: ZenohSettings) -> None:
+    """User/password and the TLS root CA for a secured router (deploy/zenoh/router.json5)."""
+    if settings.tls_root_ca is not None:
+        _insert(conf, "transport/link/tls/root_ca_certificate", str(settings.tls_root_ca))
+    if settings.username is not None:
+        _insert(conf, "transport/auth/usrpwd/user", settings.username)
+        _insert(conf, "transport/auth/usrpwd/password", settings.password or "")
 
 
 def open_session(settings: ZenohSettings | None = None) -> zenoh.Session:

@@ -128,6 +128,7 @@ def readyz(sup: Sup) -> dict:
 
 @health.get("/metrics", response_class=PlainTextResponse)
 def metrics(sup: Sup) -> PlainTextResponse:
+    sup.update_stream_metrics()
     return PlainTextResponse(generate_latest(sup.registry).decode(), media_type="text/plain")
 
 

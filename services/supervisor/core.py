@@ -69,6 +69,17 @@ class Supervisor:
             "pnr_escalations", "escalations by stage", ["stage"], registry=self.registry
         )
         self.m_active = Gauge("pnr_recoveries_active", "recoveries running", registry=self.registry)
+        self.m_rejected = Gauge(
+            "pnr_rejected_messages",
+            "malformed messages rejected by the supervisor's subscribers",
+            ["key"],
+            registry=self.registry,
+        )
+
+    def update_stream_metrics(self) -> None:
+        """Copy the subscribers' reject counts into the registry (called per scrape)."""
+        for sub in self._subs:
+            self.m_rejected.labels(sub.key).set(sub.stats.rejected)
 
     def start(self) -> None:
         from services.fabric import declare_alive

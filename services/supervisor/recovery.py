@@ -179,7 +179,8 @@ class RecoveryRun:
         sup = self.sup
         if sup.policy_server_alive():
             self._stop_policy()
-        self._release()  # no owner: the robot holds position until the operator claims
+        self._release()
+        self._hand_to_teleop()  # the robot holds position until the operator commands
         hid = f"h-{uuid.uuid4().hex[:10]}"
         responses = TypedSubscriber(
             sup.z, keys.handover_response(self.rid), HandoverResponse, handler="queue"
@@ -226,6 +227,20 @@ class RecoveryRun:
             query(self.sup.z, keys.policy_run(self.rid), req, PolicyRunReply, timeout=1.0)
         except QueryError:
             pass  # the server is gone: it is not commanding either
+
+    def _hand_to_teleop(self) -> None:
+        """Control to the teleop bridge, so operators never need to claim it themselves."""
+        req = ControlRequest(
+            action=ControlAction.CLAIM,
+            client_id=keys.teleop_client_id(self.rid),
+            source=CommandSource.TELEOP,
+        )
+        try:
+            reply = query(self.sup.z, keys.control(self.rid), req, ControlReply, timeout=2.0)
+            if not reply.ok:
+                log.warning("control to teleop on %s refused: %s", self.rid, reply.reason)
+        except QueryError:
+            log.warning("could not give %s to teleop (robot gone?)", self.rid)
 
     def _release(self) -> None:
         req = ControlRequest(action=ControlAction.RELEASE, client_id=self.policy_id)

@@ -173,9 +173,10 @@ class TeleopBridge:
 
     def start_session(self) -> str:
         self.session_id = f"{self.rid}-{uuid.uuid4().hex[:10]}"
-        reply = self._control(ControlAction.CLAIM)
-        if reply is None or not reply.ok:
-            log.error("could not claim control for the session")
+        if self.s.claim_control:
+            reply = self._control(ControlAction.CLAIM)
+            if reply is None or not reply.ok:
+                log.error("could not claim control for the session")
         self.q_cmd = None
         self._session_event(TeleopEvent.START)
         log.info("session %s started by %s", self.session_id, self.session_operator)
@@ -187,7 +188,7 @@ class TeleopBridge:
         self._session_event(TeleopEvent.STOP, outcome=outcome)
         log.info("session %s stopped: %s", self.session_id, outcome)
         self.session_id = None
-        if self.s.release_on_stop:
+        if self.s.release_on_stop and self.s.claim_control:
             self._control(ControlAction.RELEASE)
 
     def _now_stamp(self) -> int:

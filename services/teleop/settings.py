@@ -5,6 +5,7 @@ from __future__ import annotations
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
+from schemas import keys
 from services.fabric.settings import ProcessSettings
 
 DEFAULT_TASK = "pick the fallen bottle, press it upright on the table edge, place it standing"
@@ -21,8 +22,13 @@ class TeleopSettings(ProcessSettings):
     vr_timeout_s: float = Field(0.3, gt=0, description="realtime: VR input older than this holds")
     lockstep_vr_wait_s: float = Field(0.5, gt=0, description="lockstep: wait for the tick's VR")
     release_on_stop: bool = True
+    claim_control: bool = Field(
+        True,
+        description="claim control at session start; false where only the supervisor may "
+        "(a secured router: deploy/zenoh/router.json5), which hands control over on escalation",
+    )
     scripted: bool = Field(False, description="also run the scripted operator on standby")
     seed: int = 0
 
     def teleop_id(self) -> str:
-        return self.client_id or f"teleop-{self.robot_id}"
+        return self.client_id or keys.teleop_client_id(self.robot_id)

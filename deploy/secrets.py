@@ -1,0 +1,97 @@
+"""Credentials for a secured store router: a CA, the router's TLS certificate, one
+password per service, and the env file compose reads them from.
+
+`python -m deploy secrets --out deploy/secrets` writes:
+  ca.pem, ca.key          the store's CA (keep ca.key off the robots)
+  router.pem, router.key  the router's certificate, valid for --host names
+  users.txt               user:password lines, the router's usrpwd dictionary
+  compose.env             ZENOH_PW_<USER>=... and PNR_API_TOKEN for docker-compose --env-file
+Uses the openssl command line; files are created mode 0600 where secret.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import subprocess
+from pathlib import Path
+
+# one Zenoh user per service; deploy/zenoh/router.json5's access control names them
+USERS = ("sim_robot", "recorder", "teleop", "policy_server", "supervisor", "console")
+DEFAULT_HOSTS = ("localhost", "zenoh", "127.0.0.1")
+
+
+def _openssl(*args: str) -> None:
+    proc = subprocess.run(["openssl", *args], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"openssl {args[0]} failed: {proc.stderr.strip()}")
+
+
+def make_secrets(out: Path, hosts: tuple[str, ...] = DEFAULT_HOSTS, days: int = 825) -> dict:
+    """Write the files listed in the module docstring; returns {user: password}."""
+    out.mkdir(parents=True, exist_ok=True)
+    ca_key, ca, key, csr, pem = (
+        out / n for n in ("ca.key", "ca.pem", "router.key", "router.csr", "router.pem")
+    )
+    _openssl(
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        str(ca_key),
+        "-out",
+        str(ca),
+        "-days",
+        str(days),
+        "-subj",
+        "/CN=pnr-store-ca",
+    )
+    _openssl(
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        str(key),
+        "-out",
+        str(csr),
+        "-subj",
+        f"/CN={hosts[0]}",
+    )
+    san = ",".join(("IP:" if h.replace(".", "").isdigit() else "DNS:") + h for h in hosts)
+    ext = out / "router.ext"
+    ext.write_text(f"subjectAltName={san}\n")
+    _openssl(
+        "x509",
+        "-req",
+        "-in",
+        str(csr),
+        "-CA",
+        str(ca),
+        "-CAkey",
+        str(ca_key),
+        "-CAcreateserial",
+        "-out",
+        str(pem),
+        "-days",
+        str(days),
+        "-extfile",
+        str(ext),
+    )
+    csr.unlink()
+    ext.unlink()
+    passwords = {u: secrets.token_urlsafe(18) for u in USERS}
+    _private(out / "users.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()))
+    env = "".join(f"ZENOH_PW_{u.upper()}={p}\n" for u, p in passwords.items())
+    _private(out / "compose.env", env + f"PNR_API_TOKEN={secrets.token_urlsafe(24)}\n")
+    for f in (ca_key, key):
+        f.chmod(0o600)
+    return passwords
+
+
+def _private(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)

@@ -1,0 +1,100 @@
+"""The embedded stack: which processes run, with which flags, in which order.
+
+One list, used by the local launcher (`deploy up`, `deploy demo`) and checked
+against deploy/docker-compose.yml by the tests, so the two cannot drift apart.
+Endpoints are not flags here: the launcher passes them to every child by
+environment (`PNR_<PROCESS>_ZENOH__CONNECT`), as compose does.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+# the environment prefix of each process's settings model
+ENV_PREFIX = {
+    "sim_robot": "PNR_SIM_",
+    "services.teleop": "PNR_TELEOP_",
+    "recorder": "PNR_REC_",
+    "services.policy_server": "PNR_POLICY_",
+    "services.supervisor": "PNR_SUPERVISOR_",
+}
+
+
+@dataclass(frozen=True)
+class Service:
+    """One child process: `python -m MODULE ARGS`, up once `ready` is printed."""
+
+    name: str
+    module: str
+    args: tuple[str, ...] = ()
+    ready: str = "ready"
+    env: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def argv(self) -> list[str]:
+        return ["-m", self.module, *self.args]
+
+    def zenoh_env(self, endpoint: str, mode: str = "peer") -> dict[str, str]:
+        """The environment that points this process at the router."""
+        prefix = ENV_PREFIX.get(self.module)
+        if prefix is None:
+            return {}
+        return {
+            f"{prefix}ZENOH__CONNECT": json.dumps([endpoint]),
+            f"{prefix}ZENOH__MODE": mode,
+        }
+
+
+def robot_ids(robots: int) -> list[str]:
+    return [f"ghost-{i + 1:02d}" for i in range(robots)]
+
+
+def embedded_stack(
+    robots: int = 1,
+    port: int = 8000,
+    data: Path = Path("data"),
+    checkpoint: str | None = None,
+    clock: str = "realtime",
+    scenario: int = 0,
+    cameras: bool = True,
+    host: str = "127.0.0.1",
+) -> list[Service]:
+    """Robots first (the others wait for them), the supervisor last."""
+    out: list[Service] = []
+    for i, rid in enumerate(robot_ids(robots)):
+        sim = ["--robot-id", rid, "--clock", clock, "--scenario", str(scenario + i)]
+        if not cameras:
+            sim.append("--no-cameras")
+        out.append(Service(f"sim_robot:{rid}", "sim_robot", tuple(sim)))
+    for rid in robot_ids(robots):
+        rec = ("record", "--robot-id", rid, "--out", str(data / "episodes"))
+        out.append(Service(f"recorder:{rid}", "recorder", rec))
+        out.append(
+            Service(
+                f"teleop:{rid}",
+                "services.teleop",
+                ("--scripted", "--robot-id", rid),
+                ready="standby",
+            )
+        )
+    out.append(Service("policy_server", "services.policy_server"))
+    sup = ["--host", host, "--port", str(port), "--db", str(data / "supervisor.sqlite")]
+    if checkpoint:
+        sup += ["--checkpoint", checkpoint]
+    out.append(Service("supervisor", "services.supervisor", tuple(sup)))
+    return out
+
+
+def router_service(endpoint: str) -> Service:
+    """The embedded router (compose runs the eclipse/zenoh image instead)."""
+    return Service("router", "deploy", ("router", "--listen", endpoint))
+
+
+def stack_env(services: list[Service], endpoint: str, mode: str = "peer") -> dict[str, str]:
+    """Every service's Zenoh endpoint settings, as one environment for the launcher."""
+    env: dict[str, str] = {}
+    for svc in services:
+        env.update(svc.zenoh_env(endpoint, mode))
+    return env
