@@ -259,6 +259,14 @@ class Supervisor:
         doc["escalation"]["operator"] = operator
         self.event(doc, RecoveryEventKind.HANDOVER_ACCEPTED, message=f"operator {operator}")
 
+    def handover_reissued(self, doc: dict) -> None:
+        doc["escalation"]["operator"] = None
+        self.event(
+            doc,
+            RecoveryEventKind.ESCALATED,
+            message="the operator went away mid-handover; handover requested again",
+        )
+
     def finish(self, doc: dict, state: str, reason: str) -> None:
         with self._lock:  # state and its `finished` event are stored together
             doc["state"] = state

@@ -197,12 +197,22 @@ class RecoveryRun:
                     k: v for k, v in evidence.items() if isinstance(v, (int, float, str, bool))
                 },
             )
-            sup.pub_handover(self.rid).put(req)
             end = time.monotonic() + sup.s.handover_timeout_s
             accepted = False
+            watched = False  # the accepting operator announced liveliness: notice it leaving
+            last_put = 0.0
             while time.monotonic() < end:
                 if self.cancelled.is_set():
                     return "cancelled", "cancelled during handover"
+                if not sup.robot_alive(self.rid):
+                    return "failed", "robot went offline during the handover"
+                if watched and not sup.watcher.is_alive("operator", self.rid):
+                    log.warning("operator of %s went away mid-handover; asking again", self.rid)
+                    accepted = watched = False
+                    sup.handover_reissued(self.doc)
+                if not accepted and time.monotonic() - last_put >= sup.s.handover_repeat_s:
+                    sup.pub_handover(self.rid).put(req)  # repeated: a request can be missed
+                    last_put = time.monotonic()
                 got = responses.recv(timeout=0.2)
                 if got is None or got[0].handover_id != hid:
                     continue
@@ -211,6 +221,7 @@ class RecoveryRun:
                     return "failed", f"operator {resp.operator} declined the handover"
                 if resp.status == HandoverStatus.ACCEPTED and not accepted:
                     accepted = True
+                    watched = sup.watcher.is_alive("operator", self.rid)
                     sup.handover_accepted(self.doc, resp.operator)
                     end = time.monotonic() + sup.s.handover_timeout_s
                 if resp.status == HandoverStatus.FINISHED:

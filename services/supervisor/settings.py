@@ -24,4 +24,5 @@ class SupervisorSettings(ProcessSettings):
     checkpoint: str | None = Field(None, description="default FTACT checkpoint for recoveries")
     policy_wait_s: float = Field(10.0, gt=0, description="wait for a policy server to be alive")
     handover_timeout_s: float = Field(120.0, gt=0, description="operator must accept/finish")
+    handover_repeat_s: float = Field(2.0, gt=0, description="repeat the request until accepted")
     start_timeout_s: float = Field(60.0, gt=0, description="policy start (checkpoint load)")

@@ -231,10 +231,11 @@ class TeleopBridge:
     def command_for(self, js: JointState) -> JointCommand:
         """The joint targets for this tick: follow the VR hand, or hold."""
         measured = np.array(js.position)
-        if self.q_cmd is None:
-            self.q_cmd = measured.copy()
+        q_cmd = self.q_cmd  # a session start resets it from another thread
+        if q_cmd is None:
+            q_cmd = self.q_cmd = measured.copy()
         vr = self._vr_for(js)
-        q = self.q_cmd.copy()
+        q = q_cmd.copy()
         if vr is not None and vr.buttons.engage:
             dt = 0.02
             p_now, r_now = self.ik.tool_pose(q)

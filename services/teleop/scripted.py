@@ -102,6 +102,7 @@ class ScriptedOperator:
         )
         self._handover: HandoverRequest | None = None
         self._handover_lock = threading.Lock()
+        self._taken: set[str] = set()
         self.sub_handover = TypedSubscriber(
             self.z, keys.handover_request(self.rid), HandoverRequest, self._on_handover
         )
@@ -303,7 +304,8 @@ class ScriptedOperator:
     # ------------------------------------------------------------------ handover
     def _on_handover(self, req: HandoverRequest, _k: str) -> None:
         with self._handover_lock:
-            self._handover = req
+            if req.handover_id not in self._taken:  # the supervisor repeats until accepted
+                self._handover = req
 
     def standby(self) -> None:
         """Wait for handover requests and finish each task (runs until stopped)."""
@@ -317,6 +319,8 @@ class ScriptedOperator:
             self.finish_handover(req)
 
     def finish_handover(self, req: HandoverRequest) -> Outcome:
+        with self._handover_lock:
+            self._taken.add(req.handover_id)
         log.info("handover %s accepted (stage %s: %s)", req.handover_id, req.stage, req.why)
         self.pub_handover.put(
             HandoverResponse(
