@@ -124,6 +124,10 @@ def collect(
     connect: Annotated[
         str | None, typer.Option(help="Use a running stack at this router endpoint.")
     ] = None,
+    mistake: Annotated[
+        str | None,
+        typer.Option(help="Failed demonstrations on purpose: miss, drop or shallow."),
+    ] = None,
 ) -> None:
     """Run N scripted episodes against the simulated robot with the recorder on."""
     from recorder.collect import collect as do_collect
@@ -132,7 +136,10 @@ def collect(
     if split not in ("trained", "untrained"):
         raise typer.BadParameter("--split must be trained or untrained")
     setup_logging("warning")
-    results = do_collect(episodes, split, out, seed, clock, cameras, connect)
+    try:
+        results = do_collect(episodes, split, out, seed, clock, cameras, connect, mistake=mistake)
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from None
     print_summary(results)
 
 

@@ -8,6 +8,7 @@ demonstrations are kept, marked `outcome: failure` in the episode metadata.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -61,10 +62,13 @@ def collect(
     connect: str | None = None,
     robot_id: str = "ghost-01",
     operator_seed: int = 0,
+    mistake: str | None = None,
 ) -> list[EpisodeResult]:
-    from services.teleop.scripted import ScriptedOperator
+    from services.teleop.scripted import MISTAKES, ScriptedOperator, Style
     from services.teleop.settings import TeleopSettings
 
+    if mistake is not None and mistake not in MISTAKES:
+        raise ValueError(f"mistake must be one of {', '.join(MISTAKES)}, not {mistake!r}")
     out.mkdir(parents=True, exist_ok=True)
     log_dir = out / "logs"
     log_dir.mkdir(exist_ok=True)
@@ -154,7 +158,10 @@ def collect(
                     raise RuntimeError(f"sim reset failed: {reply.reason}")
                 time.sleep(0.3)
                 try:
-                    outcome = op.episode().value
+                    style = Style.draw(op.rng)
+                    if mistake is not None:
+                        style = dataclasses.replace(style, mistake=mistake)
+                    outcome = op.episode(style).value
                 except (TimeoutError, RuntimeError) as err:
                     outcome = f"error: {err}"
                 time.sleep(1.0)  # let the recorder close the file

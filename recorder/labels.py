@@ -61,11 +61,14 @@ def label_episode(
 ) -> EpisodeLabels:
     obs = obs if obs is not None else observations(ep, al)
     tracker = StageTracker()
-    detected = np.empty(len(al), dtype=np.int64)
-    for k, o in enumerate(obs):
+    for o in obs:
         tracker.update(o)
-        detected[k] = tracker.label
     t_frames = (al.ticks - al.ticks[0]) / 1e9
+    # A stage's frames end at its moment, which the tracker knows only a little later.
+    detected = np.zeros(len(al), dtype=np.int64)
+    for st in STAGES:
+        if st.value in tracker.confirmed:
+            detected += (t_frames >= tracker.confirmed[st.value]).astype(np.int64)
     labels = EpisodeLabels(
         detected=detected,
         truth=np.full(len(al), -1, dtype=np.int64),

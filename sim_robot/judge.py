@@ -3,8 +3,10 @@
 Pick:  the lying bottle is lifted clear of the table, held by both fingers.
 Press: after Pick, the held bottle touched the table (the edge press) and its axis
        came within 15 deg of vertical while still held.
-Place: after Press, the bottle stands on the table within 10 deg of vertical, no
-       finger touches it, the gripper is clear, and it stays so for 2 s.
+Place: after Press, the bottle stands on the table within 10 deg of vertical with no
+       finger touching it, stays so for 2 s, and the gripper gets clear of it (6 cm
+       beside or above it) in that time. Its moment is when it began to stand
+       released (the release), not when the gripper was far enough away.
 Any other bottle knocked over (tilt > 30 deg), or the target falling off the
 table, fails the trial at once.
 """
@@ -55,6 +57,7 @@ class StageJudge:
         self._t0: int | None = None
         self._touched_table_while_held = False
         self._standing_since: float | None = None
+        self._cleared = False
 
     def _contact(self, truth: SimTruth, a: str, b: str) -> float:
         key = tuple(sorted((a, b)))
@@ -106,14 +109,16 @@ class StageJudge:
         clear = float(np.linalg.norm(gripper[:2] - np.asarray(target.position[:2]))) > CLEAR_M or (
             gripper[2] - _top_z(target) > CLEAR_M
         )
-        standing = on_table and tilt <= PLACE_TILT and fingers == 0.0 and clear
+        standing = on_table and tilt <= PLACE_TILT and fingers == 0.0
         if standing:
             if self._standing_since is None:
                 self._standing_since = t
-            if t - self._standing_since >= STAND_S:
+            self._cleared = self._cleared or clear
+            if t - self._standing_since >= STAND_S and self._cleared:
                 stages["place"] = self._standing_since
         else:
             self._standing_since = None
+            self._cleared = False
         return r
 
 

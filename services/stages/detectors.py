@@ -50,8 +50,12 @@ class StageLimits:
     quiet_force_n: float = 6.0
     quiet_torque_nm: float = 1.2
     quiet_s: float = 0.1
+    # The press's moment (bottle upright in the grasp): the torque |Ty|+|Tz| of the
+    # contact has fallen below this fraction of its peak (fit to the sim judge).
+    upright_fraction: float = 0.55
     transfer_force_n: float = 8.0  # load onto the table during Place
     release_m: float = 0.008  # aperture opening that means "released"
+    released_m: float = 0.004  # opening beyond the grasp that marks the release moment
     away_m: float = 0.06  # tool distance from the release point needed to confirm Place
     empty_force_n: float = 5.0  # after release: nothing left hanging in the gripper
     excess_force_n: float = 90.0
@@ -96,6 +100,7 @@ class StageEvent:
     t: float
     evidence: dict[str, float | int | bool | str | None] = field(default_factory=dict)
     reason: str = ""
+    at: float | None = None  # confirmed: when the stage physically happened (t: when decided)
 
 
 class StageTracker:
@@ -256,6 +261,12 @@ class StageTracker:
             or abs(ty) > lim.press_torque_nm
             or abs(tz) > (lim.press_torque_nm)
         )
+        if self._contact_t is not None or touching:
+            twist = abs(ty) + abs(tz)
+            if twist > self._peak_twist:
+                self._peak_twist, self._upright_t = twist, None
+            elif self._upright_t is None and twist < lim.upright_fraction * self._peak_twist:
+                self._upright_t = obs.t
         if touching:
             self._peak_f = max(self._peak_f, rmag)
             self._peak_fx = max(self._peak_fx, abs(float(sig["f"][0])))
@@ -276,6 +287,7 @@ class StageTracker:
             return None
         return self._confirm(
             obs.t,
+            self._upright_t,
             contact_s=round(obs.t - self._contact_t, 3),
             peak_residual_n=self._peak_f,
             peak_fx_n=self._peak_fx,
@@ -295,10 +307,13 @@ class StageTracker:
             released = sig["opening"] or sig["aperture"] > self._grasp_aperture + lim.release_m
             if released:
                 self._release_at = sig["tool"].copy()
+                self._release_t = obs.t
                 return None
             if sig["aperture"] < lim.empty_aperture_m:
                 return "grasp lost (fingers closed on nothing) before placing"
             return None
+        if self._released_t is None and sig["aperture"] > self._grasp_aperture + lim.released_m:
+            self._released_t = obs.t
         away = float(np.linalg.norm(sig["tool"] - self._release_at))
         fmag = float(np.linalg.norm(sig["f"]))
         opened = sig["aperture"] > self._grasp_aperture + lim.release_m
@@ -306,6 +321,7 @@ class StageTracker:
             return None
         return self._confirm(
             obs.t,
+            self._released_t,
             load_transfer=self._transfer,
             peak_transfer_n=self._peak_f,
             away_mm=away * 1e3,
@@ -326,12 +342,15 @@ class StageTracker:
         self._reset_stage_state()
         return StageEvent("started", stage, t)
 
-    def _confirm(self, t: float, **evidence) -> StageEvent:
+    def _confirm(self, t: float, at: float | None = None, **evidence) -> StageEvent:
+        """Decided at t; the stage happened at `at` (default t), which `confirmed` keeps."""
         assert self.stage is not None
-        self.confirmed[self.stage.value] = t
+        at = t if at is None else at
+        self.confirmed[self.stage.value] = at
         ev = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in evidence.items()}
         ev["stage_s"] = round(t - self._stage_t0, 3)
-        return StageEvent("confirmed", self.stage, t, ev)
+        ev["decided_after_s"] = round(t - at, 3)
+        return StageEvent("confirmed", self.stage, t, ev, at=at)
 
     def _fail(self, t: float, reason: str, sig) -> StageEvent:
         assert self.stage is not None
@@ -355,6 +374,10 @@ class StageTracker:
         self._contact_t: float | None = None
         self._peak_f = self._peak_fx = self._peak_ty = self._peak_tz = 0.0
         self._release_at: np.ndarray | None = None
+        self._release_t: float | None = None
+        self._released_t: float | None = None
+        self._peak_twist = 0.0
+        self._upright_t: float | None = None
         self._transfer = False
         self._contact.since = self._quiet.since = None
 

@@ -232,8 +232,8 @@ class Supervisor:
             rec["started_s"] = ev.t
             self.event(doc, RecoveryEventKind.STAGE_STARTED, ev.stage)
         elif ev.kind == "confirmed":
-            rec["confirmed_s"] = ev.t
-            rec["evidence"] = ev.evidence
+            rec["confirmed_s"] = ev.at if ev.at is not None else ev.t  # when it happened
+            rec["evidence"] = ev.evidence  # decided_after_s: how long after that it was decided
             self.event(doc, RecoveryEventKind.STAGE_CONFIRMED, ev.stage, ev.evidence)
 
     def escalate(

@@ -45,6 +45,7 @@ from sim_robot.model.world import TABLE_EDGE_X, TABLE_Z
 
 log = logging.getLogger(__name__)
 TICK = 0.02
+MISTAKES = ("miss", "drop", "shallow")  # see Style.mistake
 
 
 @dataclass
@@ -68,6 +69,10 @@ class Style:
     grasp_offset: float
     place_xy: tuple[float, float]
     tremor: float
+    # A deliberate failure, for failed demonstrations (detector tests, negative data):
+    # "miss" grasps 6 cm beside the bottle, "drop" opens the hand mid-press, "shallow"
+    # stops pressing early and places the still tilted bottle.
+    mistake: str | None = None
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> Style:
@@ -168,6 +173,8 @@ class ScriptedOperator:
             if abs(yaw) > np.pi / 2:  # cap toward the robot: grasp turned around
                 yaw -= np.sign(yaw) * np.pi
             c = np.asarray(bottle.position) + axis * style.grasp_offset
+            if style.mistake == "miss":
+                c = c + np.array([-axis[1], axis[0], 0.0]) * 0.06
             above = np.array([c[0], c[1], c[2] + style.approach_h])
             yield from self._move(hand, above, yaw, 1.5 * sp)
             yield from self._move(hand, [c[0], c[1], c[2]], yaw, 1.0 * sp)
@@ -183,14 +190,21 @@ class ScriptedOperator:
             yield from self._move(hand, [px, 0.0, TABLE_Z + 0.20], 0.0, 1.2 * sp)
             z = TABLE_Z + kind.radius + 0.03
             yield from self._move(hand, [px, 0.0, z], 0.0, 1.0 * sp)
-            for _ in range(80):  # keep pressing until it looks upright
+            for i in range(80):  # keep pressing until it looks upright
                 if self._bottle(self.truth()).tilt_deg < 8.0:
                     break
+                if style.mistake == "shallow" and i == 3:
+                    break
+                if style.mistake == "drop" and i == 6:
+                    yield from self._move(hand, hand.pos, 0.0, 0.4, trigger=0.0)
+                    yield from self._hold(hand, 0.5)
+                    return Outcome.FAILURE
                 z -= 0.004
                 px = min(px + 0.001, TABLE_EDGE_X - 0.014)  # lean in: short bottles stick
                 yield from self._move(hand, [px, 0.0, z], 0.0, 0.08)
             yield from self._hold(hand, 0.3)
-            if self._bottle(self.truth()).tilt_deg > 20.0 or not self._held(self.truth()):
+            failed = self._bottle(self.truth()).tilt_deg > 20.0 or not self._held(self.truth())
+            if failed and style.mistake != "shallow":  # shallow goes on to place it anyway
                 return Outcome.FAILURE
             start_at = "place"
         if start_at == "place":
