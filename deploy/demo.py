@@ -14,9 +14,11 @@ cannot do PnR, so expect the supervisor to escalate and the operator to finish.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import secrets
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -81,9 +83,10 @@ def bootstrap_checkpoint(opts: DemoOptions, console: Console) -> Path:
         raise RuntimeError(f"the bootstrap episode was not recorded (see {work}/episodes/logs)")
     console.print("  2/3 convert to a LeRobotDataset (ftact layout, 32x32 cameras)")
     ds = work / "ds_ftact"
-    report = convert(
-        files, ConvertOptions(out=ds, layout="ftact", image_size=(32, 32), progress=False)
-    )
+    with _stderr_to(work / "convert.log"):  # the video encoder's own chatter
+        report = convert(
+            files, ConvertOptions(out=ds, layout="ftact", image_size=(32, 32), progress=False)
+        )
     if not report.converted:
         raise RuntimeError(f"conversion failed: {[r.reason for r in report.files]}")
     console.print("  3/3 train FTACT, preset tiny (20 steps of lerobot-train)")
@@ -93,6 +96,21 @@ def bootstrap_checkpoint(opts: DemoOptions, console: Console) -> Path:
             TrainRequest(dataset=ds, variant="ftact", out=run, preset="tiny"),
             echo=lambda line: log.write(line + "\n"),
         )
+
+
+@contextlib.contextmanager
+def _stderr_to(path: Path):
+    """Send file descriptor 2 (C libraries write there directly) to a file for a while."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with path.open("w") as f:
+        os.dup2(f.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
 
 
 def stack(opts: DemoOptions, checkpoint: Path) -> tuple[list[Service], str]:

@@ -63,7 +63,7 @@ services:
 
   teleop:
     <<: *python
-    command: ["python", "-m", "services.teleop", "--scripted", "--robot-id", "ghost-01"]
+    command: ["python", "-m", "services.teleop", "--scripted", "--robot-id", "ghost-01", "--operator", "scripted"]
     environment:
       PNR_TELEOP_CLAIM_CONTROL: "false"   # the supervisor hands control over on escalation
       PNR_TELEOP_ZENOH__MODE: client

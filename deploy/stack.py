@@ -75,7 +75,7 @@ def embedded_stack(
             Service(
                 f"teleop:{rid}",
                 "services.teleop",
-                ("--scripted", "--robot-id", rid),
+                ("--scripted", "--robot-id", rid, "--operator", "scripted"),
                 ready="standby",
             )
         )
