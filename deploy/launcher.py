@@ -149,7 +149,7 @@ class Launcher:
         child.ready.clear()
         self.on_event(
             child.service.name,
-            f"exited with code {proc.returncode} after {uptime:.1f} s; restart in {delay:.0f} s",
+            f"exited with code {proc.returncode} after {uptime:.1f} s; restart in {delay:.1f} s",
         )
 
     # ------------------------------------------------------------------ stop

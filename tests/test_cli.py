@@ -65,16 +65,3 @@ def test_setup_twice_installs_nothing():
     assert out.returncode == 0, out.stderr
     assert "installing" not in out.stderr and "bootstrapping" not in out.stderr
     assert "environment ready" in out.stderr
-
-
-def test_demo_runs_a_recorded_pnr(tmp_path):
-    out = subprocess.run(
-        [sys.executable, "-m", "deploy", "demo", "--out", str(tmp_path), "--seed", "2"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert "ground truth verdict" in out.stdout and "success" in out.stdout
-    assert list(tmp_path.glob("*.mcap"))

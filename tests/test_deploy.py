@@ -48,13 +48,13 @@ def test_launcher_restarts_a_crashing_child_with_growing_delays(tmp_path):
             break
         time.sleep(0.1)
     codes = launcher.stop()
-    exits = [text for _, _, text in events if text.startswith("exited")]
+    exits = [(t, text) for t, _, text in events if text.startswith("exited")]
     assert len(starts) >= 5, events
-    assert all("code 3" in e for e in exits), exits
-    delays = [float(re.search(r"restart in (\d+)", e).group(1)) for e in exits[:4]]
-    assert delays == [0, 1, 1, 1], delays  # 0.3, 0.6, 1.2, 1.2 rounded for display
-    gaps = [b - a for a, b in zip(starts, starts[1:], strict=False)]
-    assert gaps[1] > gaps[0] + 0.2 and gaps[2] > gaps[1] + 0.4, gaps  # backoff grows
+    assert all("code 3" in e for _, e in exits), exits
+    delays = [float(re.search(r"restart in ([0-9.]+) s", e).group(1)) for _, e in exits[:4]]
+    assert delays == [0.3, 0.6, 1.2, 1.2], delays  # doubling, capped at max_s
+    for (t_exit, _), t_start, delay in zip(exits[:4], starts[1:5], delays, strict=True):
+        assert t_start - t_exit >= delay - 0.05, (t_start - t_exit, delay)  # it waited
     assert "crasher" in codes
     assert "restart 4" in (tmp_path / "crasher.log").read_text()  # one log, appended
 

@@ -2,9 +2,10 @@
 
 paper: the paper's settings (batch 96, chunk 50, 300k steps, 480x640 inputs) on
        lerobot's ACT defaults (ResNet18, dim 512, 4 encoder layers, VAE). A GPU job.
-small: trains to a useful policy on a CPU in a few hours: 96x128 datasets
+small: the CPU preset (whether it trains a useful policy is what Table I says): 96x128 datasets
        (`recorder convert --image-size 96x128`), dim 256, 2 encoder layers, feed-forward
-       1024, batch 32, chunk 50, 20k steps (17 M parameters, ~1.8 s a step on 2 cores).
+       1024, batch 32, chunk 50, 20k steps (17 M parameters, 1.3 s a step on 2 cores:
+       about 7 h; a checkpoint every 1000 steps, so --resume loses little).
 tiny:  for tests: a 32-wide transformer, 20 steps.
 """
 
@@ -50,7 +51,7 @@ PRESETS: dict[str, Preset] = {
             "n_encoder_layers": 2,
             "n_vae_encoder_layers": 2,
         },
-        save_freq=2_000,
+        save_freq=1_000,
         log_freq=50,
         num_workers=2,
     ),
