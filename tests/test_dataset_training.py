@@ -68,10 +68,9 @@ def test_detector_labels_follow_sim_truth(episodes):
         det, truth = labels.detected_times, labels.truth_times
         assert labels.detector_failure is None and labels.truth_failure is None
         assert all(det[s] is not None and truth[s] is not None for s in ("pick", "press", "place"))
-        assert abs(det["pick"] - truth["pick"]) < 0.5, labels.summary()
-        # Press is confirmed when the press contact ends, after the bottle came upright.
-        assert 0.0 <= det["press"] - truth["press"] < 2.5, labels.summary()
-        assert abs(det["place"] - truth["place"]) < 1.5, labels.summary()
+        # Moments, not decision times (bench_stages: 97-100% of stages within 200 ms).
+        for stage in ("pick", "press", "place"):
+            assert abs(det[stage] - truth[stage]) < 0.3, (stage, labels.summary())
         assert labels.agreement > 0.8
 
 
