@@ -154,6 +154,9 @@ class TeleopBridge:
             return None
 
     def _session_event(self, event: TeleopEvent, outcome=None, label=None) -> None:
+        end = time.monotonic() + 1.5  # the scenario comes from RobotStatus (1 Hz)
+        while self.status is None and time.monotonic() < end:
+            time.sleep(0.02)
         st = self.status
         meta = {}
         if st is not None:
