@@ -22,9 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_policy import raw_predict
-from recorder.convert import ConvertOptions, convert
-from tests import synthetic_episode as syn
+from benchmarks.bench_policy import raw_predict, synthetic_dataset
 from tests.conftest import ROOT
 
 TIMES = re.compile(r"updt_s:([0-9.]+) data_s:([0-9.]+)")
@@ -43,8 +41,7 @@ def main() -> None:
     card = torch.cuda.get_device_name(0) if device.startswith("cuda") else "CPU"
     work = Path(tempfile.mkdtemp(prefix="bench_gpu_"))
     try:
-        srcs = [syn.write_episode(work / f"ep{i}.mcap", 10.0, seed=i) for i in range(4)]
-        convert(srcs, ConvertOptions(out=work / "ds", image_size=(480, 640), progress=False))
+        synthetic_dataset(work, (480, 640), episodes=4, seconds=10.0)
         log_every = max(1, min(20, args.steps // 4))
         cmd = [
             sys.executable,

@@ -37,10 +37,21 @@ from trainer.presets import PRESETS
 RID = "ghost-01"
 
 
+def synthetic_dataset(
+    work: Path, image_size: tuple[int, int], episodes: int = 2, seconds: float = 2.0, name="ds"
+) -> Path:
+    """A dataset of synthetic episodes at this image size (timing ignores the content)."""
+    srcs = [
+        syn.write_episode(work / f"{name}_ep{i}.mcap", seconds, seed=i) for i in range(episodes)
+    ]
+    convert(srcs, ConvertOptions(out=work / name, image_size=image_size, progress=False))
+    return work / name
+
+
 def make_checkpoint(work: Path, preset: str) -> Path:
-    size = PRESETS[preset].image_size
-    srcs = [syn.write_episode(work / f"ep{i}.mcap", 2.0, seed=i) for i in range(2)]
-    convert(srcs, ConvertOptions(out=work / "ds", image_size=size, progress=False))
+    """A checkpoint of the preset's shape: 1 training step at batch 2."""
+    work.mkdir(parents=True, exist_ok=True)
+    synthetic_dataset(work, PRESETS[preset].image_size)
     cmd = [
         sys.executable,
         "-m",

@@ -25,20 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_policy import raw_predict
-from recorder.convert import ConvertOptions, convert
-from tests import synthetic_episode as syn
+from benchmarks.bench_policy import make_checkpoint, raw_predict, synthetic_dataset
 from trainer.presets import PRESETS
 from trainer.train import LOSS_LINE, TrainRequest, parse_step, train
 
 
-def dataset_for(work: Path, preset: str, episodes: int = 4, seconds: float = 10.0) -> Path:
-    out = work / f"ds_{preset}"
-    srcs = [
-        syn.write_episode(work / f"{preset}_ep{i}.mcap", seconds, seed=i) for i in range(episodes)
-    ]
-    convert(srcs, ConvertOptions(out=out, image_size=PRESETS[preset].image_size, progress=False))
-    return out
+def dataset_for(work: Path, preset: str) -> Path:
+    return synthetic_dataset(work, PRESETS[preset].image_size, 4, 10.0, name=f"ds_{preset}")
 
 
 def trainer_rate(
@@ -150,10 +143,7 @@ def main() -> None:
                 flush=True,
             )
         if "paper" not in args.presets:
-            ds = dataset_for(work, "paper", episodes=2, seconds=2.0)
-            req = TrainRequest(dataset=ds, variant="ftact", out=work / "run_paper", preset="paper",
-                               steps=1, batch_size=2, device="cpu")  # fmt: skip
-            lat = raw_predict(train(req, echo=lambda _l: None), args.chunks, "cpu", threads=None)
+            lat = raw_predict(make_checkpoint(work / "paper", "paper"), args.chunks, "cpu", None)
             print(
                 f"paper: inference on CPU p50 {np.percentile(lat, 50):.1f} ms p99 "
                 f"{np.percentile(lat, 99):.1f} ms per chunk (training it is a GPU job: bench_gpu)"

@@ -58,11 +58,12 @@ def find_checkpoint(runs: Path) -> tuple[Path, dict] | None:
             continue
         ckpt = info.parent / "checkpoints" / "last" / "pretrained_model"
         if meta.get("variant") == "ftact" and (ckpt / "config.json").is_file():
-            found.append((PRESET_RANK.get(meta.get("preset"), 0), meta.get("finished", ""), ckpt))
+            found.append((ckpt, meta))
     if not found:
         return None
-    rank, _, ckpt = max(found)
-    return ckpt, json.loads((ckpt.parents[2] / "pnr_train.json").read_text())
+    return max(
+        found, key=lambda f: (PRESET_RANK.get(f[1].get("preset"), 0), f[1].get("finished", ""))
+    )
 
 
 def bootstrap_checkpoint(opts: DemoOptions, console: Console) -> Path:
@@ -201,7 +202,7 @@ def run_demo(opts: DemoOptions, console: Console) -> int:
     base = f"http://127.0.0.1:{opts.port}"
     try:
         launcher.start(ready_timeout_s=180)
-        _wait_http(base, 30)
+        wait_http(base, 30)
         _wait_robot(base, "ghost-01", 30)
         r = httpx.post(
             f"{base}/v1/recoveries",
@@ -280,7 +281,8 @@ def summary(doc: dict, files: list[Path], opts: DemoOptions, console: Console, w
     console.print(table)
 
 
-def _wait_http(base: str, timeout_s: float) -> None:
+def wait_http(base: str, timeout_s: float) -> None:
+    """Until the supervisor answers /readyz (TimeoutError otherwise)."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         try:

@@ -44,7 +44,6 @@ class Child:
     restarts: int = 0
     failures: int = 0  # consecutive crashes, for the backoff
     restart_at: float | None = None
-    last_rc: int | None = None
 
 
 class Launcher:
@@ -141,7 +140,6 @@ class Launcher:
             return
         if proc is None or proc.poll() is None:
             return
-        child.last_rc = proc.returncode
         uptime = now - child.started
         child.failures = 1 if uptime >= self.policy.stable_s else child.failures + 1
         delay = self.policy.delay(child.failures)

@@ -19,6 +19,7 @@ import pytest
 import yaml
 
 import schemas as s
+from deploy.demo import wait_http
 from deploy.launcher import Launcher
 from deploy.secrets import make_secrets
 from deploy.stack import Service, embedded_stack
@@ -191,13 +192,7 @@ def test_compose_services_recover_on_the_secured_router(secured_stack):
             observer, keys.cmd_joints(RID), s.JointCommand, handler="queue", capacity=100_000
         )
         status = TypedSubscriber(observer, keys.status(RID), s.RobotStatus, handler="latest")
-        end = time.monotonic() + 30
-        while time.monotonic() < end:
-            try:
-                if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                time.sleep(0.3)
+        wait_http(base, 30)
         r = httpx.post(
             f"{base}/v1/recoveries",
             json={"robot_id": RID, "case": "fallen_bottle"},

@@ -92,11 +92,8 @@ def test_deploy_up_restarts_a_killed_robot_and_stops_on_ctrl_c(tmp_path):
     )  # fmt: skip
     seen: list[str] = []
     try:
-        sim_pid = None
-        end = time.monotonic() + 180
-        while sim_pid is None and time.monotonic() < end:
-            m = _read_until(proc, r"sim_robot:ghost-01: started \(pid (\d+)\)", 180, seen)
-            sim_pid = int(m.group(1))
+        m = _read_until(proc, r"sim_robot:ghost-01: started \(pid (\d+)\)", 180, seen)
+        sim_pid = int(m.group(1))
         _read_until(proc, "stack up", 180, seen)
         base = f"http://127.0.0.1:{port}"
         robots = httpx.get(f"{base}/v1/robots", timeout=5).json()

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import schemas as s
+from deploy.demo import wait_http
 from schemas import keys
 from services.fabric import TypedSubscriber
 from sim_robot.judge import StageJudge
@@ -67,13 +68,7 @@ def start_stack(router, tmp_path, ckpt, monkeypatch, operator: bool):
             )
         )
     base = f"http://127.0.0.1:{port}"
-    end = time.monotonic() + 30
-    while time.monotonic() < end:
-        try:
-            if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
-                break
-        except httpx.HTTPError:
-            time.sleep(0.2)
+    wait_http(base, 30)
     return base, procs
 
 

@@ -51,7 +51,6 @@ def replay(path: Path, router: str, session) -> tuple[StageTracker, dict, float]
     tracker, judge = StageTracker(), StageJudge()
     latest: dict[str, object] = {}
     first: dict[str, int] = {}
-    done = threading.Event()
     lock = threading.Lock()
 
     def on_sample(smp: zenoh.Sample) -> None:
@@ -84,7 +83,6 @@ def replay(path: Path, router: str, session) -> tuple[StageTracker, dict, float]
             cwd=ROOT, capture_output=True, text=True, timeout=180,
         )  # fmt: skip
         assert proc.returncode == 0, proc.stderr[-2000:]
-        done.set()
     finally:
         sub.undeclare()
     offset = (first["truth"] - first["joints"]) / 1e9

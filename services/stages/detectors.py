@@ -307,7 +307,6 @@ class StageTracker:
             released = sig["opening"] or sig["aperture"] > self._grasp_aperture + lim.release_m
             if released:
                 self._release_at = sig["tool"].copy()
-                self._release_t = obs.t
                 return None
             if sig["aperture"] < lim.empty_aperture_m:
                 return "grasp lost (fingers closed on nothing) before placing"
@@ -374,7 +373,6 @@ class StageTracker:
         self._contact_t: float | None = None
         self._peak_f = self._peak_fx = self._peak_ty = self._peak_tz = 0.0
         self._release_at: np.ndarray | None = None
-        self._release_t: float | None = None
         self._released_t: float | None = None
         self._peak_twist = 0.0
         self._upright_t: float | None = None
