@@ -194,6 +194,10 @@ def _newest(folder, pattern="*.mcap"):
     return files[-1] if files else None
 
 
+def _size(path) -> int:
+    return path.stat().st_size if path is not None else 0
+
+
 def test_router_restart_mid_recovery(stack):
     """Documented (docs/OPERATIONS.md): in client mode the robot's liveliness vanishes with
     the router, so the supervisor fails the recovery at once (the robot holds on its
@@ -220,10 +224,18 @@ def test_router_restart_mid_recovery(stack):
 
 
 def test_recorder_crash_leaves_a_repairable_file(stack):
+    before = set((stack.data / "episodes").glob("*.mcap"))
     rid = stack.post().json()["id"]
     stack.until_state(rid, ("running", "escalated"), 60)
-    time.sleep(1.5)
-    path = _newest(stack.data / "episodes")
+
+    def recording():
+        new = set((stack.data / "episodes").glob("*.mcap")) - before
+        return max(new, key=lambda p: p.stat().st_mtime) if new else None
+
+    # Kill once several flushes are on disk (a fixed sleep holds more or fewer messages
+    # depending on how fast this machine runs the lockstep sim).
+    stack.wait(lambda: _size(recording()) >= 48_000, 120, "48 kB recorded")
+    path = recording()
     stack.kill(f"recorder:{RID}")
     stack.until_state(rid, TERMINAL, 240)
     assert path is not None
