@@ -27,7 +27,7 @@ import numpy as np
 
 from benchmarks.bench_policy import make_checkpoint, raw_predict, synthetic_dataset
 from trainer.presets import PRESETS
-from trainer.train import LOSS_LINE, TrainRequest, parse_step, train
+from trainer.train import LOSS_LINE, TrainRequest, parse_step, train, use_amp
 
 
 def dataset_for(work: Path, preset: str) -> Path:
@@ -35,7 +35,7 @@ def dataset_for(work: Path, preset: str) -> Path:
 
 
 def trainer_rate(
-    ds: Path, preset: str, steps: int, out: Path, log_every: int
+    ds: Path, preset: str, steps: int, out: Path, log_every: int, amp: str
 ) -> tuple[float, Path]:
     """steps/s of `trainer train` between its first and last log line."""
     seen: list[tuple[int, float]] = []
@@ -54,6 +54,7 @@ def trainer_rate(
             steps=steps,
             log_freq=log_every,
             device="cpu",
+            amp=amp,
         ),
         echo=echo,
     )
@@ -63,8 +64,9 @@ def trainer_rate(
     return (s1 - s0) / (t1 - t0), ckpt
 
 
-def bare_rate(ds: Path, preset: str, steps: int, warmup: int) -> float:
-    """steps/s of a plain training loop written with lerobot's classes."""
+def bare_rate(ds: Path, preset: str, steps: int, warmup: int, amp: bool) -> float:
+    """steps/s of a plain training loop written with lerobot's classes (bf16 autocast
+    when `trainer train` uses it, as lerobot's Accelerator does)."""
     import torch
     from lerobot.configs.types import FeatureType
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
@@ -105,7 +107,8 @@ def bare_rate(ds: Path, preset: str, steps: int, warmup: int) -> float:
         except StopIteration:
             it = iter(loader)
             batch = next(it)
-        loss, _ = policy.forward(pre(batch))
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+            loss, _ = policy.forward(pre(batch))
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
         opt.step()
@@ -119,10 +122,15 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=40, help="timed steps of `small` (tiny: x10)")
     ap.add_argument("--dataset", type=Path, help="use this dataset for `small` instead")
     ap.add_argument("--chunks", type=int, default=30, help="inference repetitions")
+    ap.add_argument("--amp", default="auto", help="mixed precision as `trainer train --amp`")
     args = ap.parse_args()
     import torch
 
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}")
+    amp = use_amp(args.amp, "cpu")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+        f"bf16 autocast {'on' if amp else 'off'}"
+    )
     work = Path(tempfile.mkdtemp(prefix="bench_train_"))
     rows = []
     try:
@@ -131,9 +139,9 @@ def main() -> None:
             log_every = max(1, steps // 8)
             ds = args.dataset if (args.dataset and preset == "small") else dataset_for(work, preset)
             ours, ckpt = trainer_rate(
-                ds, preset, steps + log_every, work / f"run_{preset}", log_every
+                ds, preset, steps + log_every, work / f"run_{preset}", log_every, args.amp
             )
-            bare = bare_rate(ds, preset, steps, warmup=max(2, log_every))
+            bare = bare_rate(ds, preset, steps, warmup=max(2, log_every), amp=amp)
             lat = raw_predict(ckpt, args.chunks, "cpu", threads=None)
             rows.append((preset, ours, bare, lat))
             print(

@@ -11,6 +11,7 @@ import pytest
 from recorder.convert import ConvertOptions, convert
 from tests import synthetic_episode as syn
 from tests.conftest import ROOT
+from trainer.train import use_amp
 
 
 def _train(*args: str) -> subprocess.CompletedProcess:
@@ -47,7 +48,9 @@ def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
     rows = (out / "loss.csv").read_text().splitlines()[1:]
     assert [int(r.split(",")[0]) for r in rows] == [5, 10, 15, 20]
     assert (out / "loss.png").read_bytes()[:4] == b"\x89PNG"
-    assert json.loads((out / "pnr_train.json").read_text())["variant"] == "ftact"
+    run = json.loads((out / "pnr_train.json").read_text())
+    assert run["variant"] == "ftact"
+    assert run["amp"] == config["use_amp"] == use_amp("auto", "cpu")  # as lerobot was told
 
     proc = _train(
         "--dataset",
@@ -103,4 +106,9 @@ def test_refuses_what_cannot_be_right(ftact_dataset, tmp_path):
         str(tmp_path / "c"),
     )
     assert proc.returncode == 2 and "preset must be one of" in proc.stderr
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    proc = _train(
+        "--dataset", str(ftact_dataset), "--variant", "ftact", "--preset", "tiny",
+        "--out", str(tmp_path / "d"), "--amp", "maybe",
+    )  # fmt: skip
+    assert proc.returncode == 2 and "amp must be auto, on or off" in proc.stderr
+    assert not any((tmp_path / name).exists() for name in "abd")

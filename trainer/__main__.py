@@ -29,6 +29,9 @@ def train_cmd(
     device: Annotated[
         str | None, typer.Option(help="cuda, cpu (default: cuda if present).")
     ] = None,
+    amp: Annotated[
+        str, typer.Option(help="Mixed precision: auto (CUDA, or a CPU with AMX bf16), on, off.")
+    ] = "auto",
     imagenet: Annotated[
         bool, typer.Option("--imagenet", help="ImageNet ResNet18 weights (local cache only).")
     ] = False,
@@ -50,6 +53,7 @@ def train_cmd(
         batch_size=batch_size,
         log_freq=log_freq,
         device=device,
+        amp=amp,
         imagenet=imagenet,
         resume=resume,
         seed=seed,

@@ -4,8 +4,10 @@ paper: the paper's settings (batch 96, chunk 50, 300k steps, 480x640 inputs) on
        lerobot's ACT defaults (ResNet18, dim 512, 4 encoder layers, VAE). A GPU job.
 small: the CPU preset (whether it trains a useful policy is what Table I says): 96x128 datasets
        (`recorder convert --image-size 96x128`), dim 256, 2 encoder layers, feed-forward
-       1024, batch 32, chunk 50, 20k steps (17 M parameters, 1.3 s a step on 2 cores:
-       about 7 h; a checkpoint every 1000 steps, so --resume loses little).
+       1024, chunk 50, batch 32 (4x lerobot's ACT default of 8, so the learning rate is
+       scaled 4x from its 1e-5), 10k steps = 320k samples, about 4 passes over 100
+       episodes (17 M parameters; 1.2 s a step on 2 cores with bf16 autocast: about
+       3.4 h; a checkpoint every 1000 steps, so --resume loses little).
 tiny:  for tests: a 32-wide transformer, 20 steps.
 """
 
@@ -39,10 +41,12 @@ PRESETS: dict[str, Preset] = {
     ),
     "small": Preset(
         "small",
-        steps=20_000,
+        steps=10_000,
         batch_size=32,
         image_size=(96, 128),
         policy={
+            "optimizer_lr": 4e-5,
+            "optimizer_lr_backbone": 4e-5,
             "chunk_size": 50,
             "n_action_steps": 50,
             "dim_model": 256,

@@ -35,6 +35,7 @@ class TrainRequest:
     batch_size: int | None = None
     log_freq: int | None = None
     device: str | None = None  # default: cuda when present
+    amp: str = "auto"  # auto: on for CUDA and for CPUs with AMX bf16 units; on; off
     imagenet: bool = False
     resume: bool = False
     seed: int = 1000
@@ -63,6 +64,22 @@ def default_device() -> str:
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
+def use_amp(amp: str, device: str) -> bool:
+    """Mixed precision (bf16/fp16 autocast through lerobot's Accelerator).
+
+    auto: on CUDA, and on CPUs with AMX bf16 tiles, where bf16 autocast runs the small
+    preset's step 1.6x faster (docs/BENCHMARKS.md); plain fp32 elsewhere."""
+    if amp not in ("auto", "on", "off"):
+        raise TrainError(f"amp must be auto, on or off, not {amp!r}")
+    if amp != "auto":
+        return amp == "on"
+    if device.startswith("cuda"):
+        return True
+    import torch
+
+    return device == "cpu" and bool(torch.cpu._is_amx_tile_supported())
+
+
 def lerobot_args(req: TrainRequest, preset: Preset, device: str, layout: str) -> list[str]:
     if req.resume:
         cfg = req.out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
@@ -75,7 +92,7 @@ def lerobot_args(req: TrainRequest, preset: Preset, device: str, layout: str) ->
         f"--dataset.root={req.dataset}",
         "--policy.type=act",
         f"--policy.device={device}",
-        f"--policy.use_amp={'true' if device.startswith('cuda') else 'false'}",
+        f"--policy.use_amp={'true' if use_amp(req.amp, device) else 'false'}",
         "--policy.push_to_hub=false",
         "--wandb.enable=false",
         f"--output_dir={req.out}",
@@ -165,6 +182,7 @@ def train(req: TrainRequest, echo=print) -> Path:
                 "layout": layout,
                 "image_size": meta["image_size"],
                 "device": device,
+                "amp": use_amp(req.amp, device),
                 "command": cmd,
                 "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
             },
