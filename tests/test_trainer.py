@@ -51,6 +51,8 @@ def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
     run = json.loads((out / "pnr_train.json").read_text())
     assert run["variant"] == "ftact"
     assert run["amp"] == config["use_amp"] == use_amp("auto", "cpu")  # as lerobot was told
+    assert run["step"] == 20 and run["invocations"] == 1 and run["finished"]
+    assert run["episodes"] == 2 and run["frames"] > 0 and run["wall_s"] > 0
 
     proc = _train(
         "--dataset",
@@ -69,6 +71,8 @@ def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
     rows = (out / "loss.csv").read_text().splitlines()[1:]
     assert int(rows[-1].split(",")[0]) == 30
     assert (out / "checkpoints" / "000030" / "pretrained_model" / "model.safetensors").is_file()
+    again = json.loads((out / "pnr_train.json").read_text())  # summed over both runs
+    assert again["step"] == 30 and again["invocations"] == 2 and again["wall_s"] > run["wall_s"]
 
 
 def test_refuses_what_cannot_be_right(ftact_dataset, tmp_path):

@@ -52,6 +52,11 @@ def dataset_layout(root: Path) -> dict:
     return json.loads(info.read_text())
 
 
+def dataset_size(root: Path) -> dict:
+    info = json.loads((root / "meta" / "info.json").read_text())
+    return {"episodes": info["total_episodes"], "frames": info["total_frames"]}
+
+
 def imagenet_weights_available() -> bool:
     import torch
 
@@ -155,6 +160,20 @@ def train(req: TrainRequest, echo=print) -> Path:
     args = lerobot_args(req, preset, device, layout)
     cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_train", *args]
     curve = LossCurve(req.out)  # lerobot creates req.out; the curve's files follow
+    record = RunRecord(
+        req.out,
+        {
+            "variant": req.variant,
+            "preset": preset.name,
+            "dataset": str(req.dataset.resolve()),
+            **dataset_size(req.dataset),
+            "layout": layout,
+            "image_size": meta["image_size"],
+            "device": device,
+            "amp": use_amp(req.amp, device),
+            "command": cmd,
+        },
+    )
     proc = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
     )
@@ -164,7 +183,9 @@ def train(req: TrainRequest, echo=print) -> Path:
             echo(line.rstrip("\n"))
             m = LOSS_LINE.search(line)
             if m:
-                curve.add(parse_step(m.group(1)), float(m.group(2)))
+                step = parse_step(m.group(1))
+                curve.add(step, float(m.group(2)))
+                record.update(step)
     except KeyboardInterrupt:
         proc.terminate()
         proc.wait(30)
@@ -173,23 +194,34 @@ def train(req: TrainRequest, echo=print) -> Path:
     curve.plot()
     if rc != 0:
         raise TrainError(f"lerobot-train exited with {rc}")
-    (req.out / "pnr_train.json").write_text(
-        json.dumps(
-            {
-                "variant": req.variant,
-                "preset": preset.name,
-                "dataset": str(req.dataset.resolve()),
-                "layout": layout,
-                "image_size": meta["image_size"],
-                "device": device,
-                "amp": use_amp(req.amp, device),
-                "command": cmd,
-                "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
-            },
-            indent=2,
-        )
-    )
+    record.update(last_step(req.out), finished=True)
     return req.out / "checkpoints" / "last" / "pretrained_model"
+
+
+def last_step(out: Path) -> int:
+    """The step of the newest checkpoint (lerobot's training_state/training_step.json)."""
+    f = out / "checkpoints" / "last" / "training_state" / "training_step.json"
+    return int(json.loads(f.read_text())["step"]) if f.is_file() else 0
+
+
+class RunRecord:
+    """pnr_train.json: what trained this run and how far, rewritten as it goes, so a run
+    killed between sessions still tells its step and its wall time summed over resumes."""
+
+    def __init__(self, out: Path, facts: dict):
+        self.path = out / "pnr_train.json"
+        prev = json.loads(self.path.read_text()) if self.path.is_file() else {}
+        self.prior_wall_s = float(prev.get("wall_s", 0.0))
+        self.doc = {**facts, "invocations": int(prev.get("invocations", 0)) + 1}
+        self.doc["step"] = int(prev.get("step", 0))
+        self.t0 = time.monotonic()
+
+    def update(self, step: int, finished: bool = False) -> None:
+        self.doc["step"] = max(step, self.doc["step"])
+        self.doc["wall_s"] = round(self.prior_wall_s + time.monotonic() - self.t0, 1)
+        self.doc["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S") if finished else None
+        if self.path.parent.is_dir():  # lerobot creates the run folder itself
+            self.path.write_text(json.dumps(self.doc, indent=2))
 
 
 class LossCurve:
