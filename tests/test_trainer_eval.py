@@ -10,6 +10,8 @@ import pytest
 
 from tests.conftest import ROOT
 from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
+from trainer.evaluate import summarize
+from trainer.report import paired, results_markdown
 from trainer.stats import mcnemar_exact, wilson
 
 
@@ -70,4 +72,40 @@ def test_eval_compare_and_table(checkpoint, tmp_path):  # noqa: F811
     assert proc.returncode == 0, proc.stderr
     text = md.read_text()
     assert text.count("| FTACT (tiny) | trained | 2 |") == 2
+    assert result["training"]["variant"] == "ftact" and result["training"]["step"] > 0
+    policies = text.split("## Policies")[1]  # one row per checkpoint: data, steps, time
+    assert (
+        policies.count("| FTACT (tiny) |") == 1 and f"| {result['training']['step']} |" in policies
+    )
     assert "python -m trainer eval --checkpoint" in text
+
+
+def _ev(variant: str, split: str, seeds: list[int], wins: list[bool]) -> dict:
+    trials = [
+        {"seed": s, "success": w, "stages": {"pick": 1.0, "press": 2.0 if w else None,
+                                             "place": 3.0 if w else None},
+         "escalated": not w}
+        for s, w in zip(seeds, wins, strict=True)
+    ]  # fmt: skip
+    training = {"variant": variant, "preset": "small", "dataset": "/d", "layout": variant,
+                "image_size": [96, 128], "episodes": 104, "frames": 86961, "step": 10000,
+                "wall_s": 12600.0, "device": "cpu", "amp": True}  # fmt: skip
+    return {"checkpoint": f"/runs/{variant}", "training": training, "split": split,
+            "seed": seeds[0], "max_sim_s": 45.0, "summary": summarize(trials),
+            "trials": trials}  # fmt: skip
+
+
+def test_results_pair_ftact_with_act_on_the_same_seeds():
+    evals = [
+        _ev("ftact", "trained", [0, 1, 2, 3], [True, True, True, False]),
+        _ev("act", "trained", [0, 1, 2, 3], [True, False, False, False]),
+        _ev("act", "untrained", [0, 1, 2, 3], [False] * 4),
+        _ev("ftact", "untrained", [7, 8, 9, 10], [True] * 4),  # other seeds: not paired
+    ]
+    assert [(a["split"], b["split"]) for a, b in paired(evals)] == [("trained", "trained")]
+    text = results_markdown(evals, [], None, "## Why\n\nBecause.")
+    assert "## FTACT against ACT on the same seeds" in text and "## Why" in text
+    assert "| total | 75% | 25% | +50 pts | 2 | 0 | 0.500 |" in text
+    policies = text.split("## Policies")[1].split("##")[0]
+    assert policies.count("| FTACT (small) |") == 1 and policies.count("| ACT (small) |") == 1
+    assert "| 104 / 86961 | 10000 | 3.5 h | cpu (bf16 autocast) |" in policies

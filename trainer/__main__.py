@@ -144,6 +144,9 @@ def table_cmd(
     ft_episode: Annotated[
         Path | None, typer.Option(help="A successful episode MCAP for the F/T figure.")
     ] = None,
+    discussion: Annotated[
+        Path | None, typer.Option(help="Markdown to include after the tables (the analysis).")
+    ] = None,
 ) -> None:
     """Regenerate docs/RESULTS.md from stored eval JSONs (Table I, F/T plot, provenance)."""
     from trainer.report import results_markdown
@@ -163,7 +166,8 @@ def table_cmd(
         for r in results
     ]
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(results_markdown(results, commands, figure))
+    text = discussion.read_text() if discussion is not None else None
+    out.write_text(results_markdown(results, commands, figure, text))
     typer.echo(f"{out}: {len(results)} evaluations")
 
 

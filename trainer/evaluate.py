@@ -38,6 +38,7 @@ from schemas import (
 from services.fabric import LivelinessWatcher, TypedSubscriber, ZenohSettings, open_session, query
 from services.stages import StageTracker, TickObservation
 from sim_robot.judge import StageJudge
+from trainer.report import training_record
 from trainer.stats import wilson
 
 log = logging.getLogger(__name__)
@@ -236,6 +237,7 @@ def evaluate(req: EvalRequest, progress=None) -> dict:
                 c.kill()
     return {
         "checkpoint": str(Path(req.checkpoint).resolve()),
+        "training": training_record(str(Path(req.checkpoint).resolve())),
         "split": req.split,
         "seed": req.seed,
         "max_sim_s": req.max_sim_s,

@@ -10,15 +10,25 @@ from trainer.stats import mcnemar_exact
 STAGES = ("pick", "press", "place")
 
 
-def policy_name(checkpoint: str) -> str:
-    """Variant and preset from the run's pnr_train.json, else the folder name."""
-    path = Path(checkpoint)
-    for parent in path.parents:
+def training_record(checkpoint: str) -> dict:
+    """The run's pnr_train.json (see trainer.train.RunRecord), or {} for foreign checkpoints."""
+    for parent in Path(checkpoint).parents:
         meta = parent / "pnr_train.json"
         if meta.is_file():
-            m = json.loads(meta.read_text())
-            return f"{m['variant'].upper()} ({m['preset']})"
-    return path.name
+            return json.loads(meta.read_text())
+    return {}
+
+
+def policy_name(ev_or_checkpoint: dict | str) -> str:
+    """Variant and preset from the training record, else the folder name."""
+    if isinstance(ev_or_checkpoint, dict):
+        rec = ev_or_checkpoint.get("training") or training_record(ev_or_checkpoint["checkpoint"])
+        path = ev_or_checkpoint["checkpoint"]
+    else:
+        rec, path = training_record(ev_or_checkpoint), ev_or_checkpoint
+    if rec:
+        return f"{rec['variant'].upper()} ({rec['preset']})"
+    return Path(path).name
 
 
 def _cell(stat: dict) -> str:
@@ -35,9 +45,7 @@ def table(evals: list[dict]) -> str:
         s = ev["summary"]
         cells = [_cell(s["stages"][st]) for st in STAGES] + [_cell(s["total"])]
         lines.append(
-            f"| {policy_name(ev['checkpoint'])} | {ev['split']} | {s['trials']} | "
-            + " | ".join(cells)
-            + " |"
+            f"| {policy_name(ev)} | {ev['split']} | {s['trials']} | " + " | ".join(cells) + " |"
         )
     lines.append("")
     lines.append(
@@ -56,7 +64,7 @@ def details(ev: dict) -> str:
     )
     e = s["escalation_vs_truth"]
     return (
-        f"- {policy_name(ev['checkpoint'])}, {ev['split']}: mean time to stage: {times or '-'}; "
+        f"- {policy_name(ev)}, {ev['split']}: mean time to stage: {times or '-'}; "
         f"supervisor detectors vs truth: escalated on {e['escalated_and_failed']} failures, "
         f"missed {e['missed_failure']}, escalated {e['escalated_but_succeeded']} successes, "
         f"quiet on {e['quiet_and_succeeded']} successes."
@@ -69,7 +77,7 @@ def compare(a: dict, b: dict) -> str:
     if seeds_a != [t["seed"] for t in b["trials"]]:
         raise ValueError("the evaluations did not use the same seeds")
     lines = [
-        f"| stage | {policy_name(a['checkpoint'])} | {policy_name(b['checkpoint'])} "
+        f"| stage | {policy_name(a)} | {policy_name(b)} "
         "| difference | only A | only B | McNemar p |",
         "|---|---|---|---|---|---|---|",
     ]
@@ -98,7 +106,35 @@ def _provenance(ev: dict) -> str:
     )
 
 
-def results_markdown(evals: list[dict], commands: list[str], figure: str | None) -> str:
+def training_table(evals: list[dict]) -> str:
+    """One row per distinct checkpoint: the data, preset, steps and time that made it."""
+    lines = [
+        "| policy | checkpoint | dataset | episodes / frames | steps | wall time | device |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    seen = set()
+    for ev in evals:
+        if ev["checkpoint"] in seen:
+            continue
+        seen.add(ev["checkpoint"])
+        rec = ev.get("training") or training_record(ev["checkpoint"])
+        if not rec:
+            lines.append(f"| {policy_name(ev)} | `{ev['checkpoint']}` | - | - | - | - | - |")
+            continue
+        wall = rec.get("wall_s")
+        device = rec.get("device", "-") + (" (bf16 autocast)" if rec.get("amp") else "")
+        lines.append(
+            f"| {policy_name(ev)} | `{ev['checkpoint']}` | `{rec.get('dataset', '-')}` "
+            f"({rec.get('layout', '-')}, {'x'.join(map(str, rec.get('image_size', [])))}) | "
+            f"{rec.get('episodes', '-')} / {rec.get('frames', '-')} | {rec.get('step', '-')} | "
+            f"{f'{wall / 3600:.1f} h' if wall else '-'} | {device} |"
+        )
+    return "\n".join(lines)
+
+
+def results_markdown(
+    evals: list[dict], commands: list[str], figure: str | None, discussion: str | None = None
+) -> str:
     parts = [
         "# Results: the simulated Table I",
         "",
@@ -107,6 +143,17 @@ def results_markdown(evals: list[dict], commands: list[str], figure: str | None)
         table(evals) if evals else "No evaluations stored yet.",
         "",
         *[details(ev) for ev in evals],
+    ]
+    pairs = paired(evals)
+    if pairs:
+        parts += ["", "## FTACT against ACT on the same seeds", ""]
+        for a, b in pairs:
+            parts += [f"{a['split'].capitalize()} bottles:", "", compare(a, b), ""]
+    if discussion:
+        parts += ["", discussion.strip()]
+    if evals:
+        parts += ["", "## Policies", "", training_table(evals)]
+    parts += [
         "",
         "## How these were produced",
         "",
@@ -116,3 +163,20 @@ def results_markdown(evals: list[dict], commands: list[str], figure: str | None)
     if figure:
         parts += ["", "## Wrist force/torque of a successful episode", "", f"![F/T]({figure})"]
     return "\n".join(parts) + "\n"
+
+
+def paired(evals: list[dict]) -> list[tuple[dict, dict]]:
+    """(FTACT, ACT) evaluations of one split on identical seeds, for the paired test."""
+    out = []
+    for a in evals:
+        for b in evals:
+            ra = a.get("training") or training_record(a["checkpoint"])
+            rb = b.get("training") or training_record(b["checkpoint"])
+            if (
+                ra.get("variant") == "ftact"
+                and rb.get("variant") == "act"
+                and a["split"] == b["split"]
+                and [t["seed"] for t in a["trials"]] == [t["seed"] for t in b["trials"]]
+            ):
+                out.append((a, b))
+    return out
