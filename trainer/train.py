@@ -73,7 +73,7 @@ def use_amp(amp: str, device: str) -> bool:
     """Mixed precision (bf16/fp16 autocast through lerobot's Accelerator).
 
     auto: on CUDA, and on CPUs with AMX bf16 tiles, where bf16 autocast runs the small
-    preset's step 1.6x faster (docs/BENCHMARKS.md); plain fp32 elsewhere."""
+    preset's training 1.45x faster (docs/BENCHMARKS.md); plain fp32 elsewhere."""
     if amp not in ("auto", "on", "off"):
         raise TrainError(f"amp must be auto, on or off, not {amp!r}")
     if amp != "auto":
