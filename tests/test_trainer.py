@@ -11,7 +11,7 @@ import pytest
 from recorder.convert import ConvertOptions, convert
 from tests import synthetic_episode as syn
 from tests.conftest import ROOT
-from trainer.train import use_amp
+from trainer.train import StepClock, use_amp
 
 
 def _train(*args: str) -> subprocess.CompletedProcess:
@@ -116,3 +116,9 @@ def test_refuses_what_cannot_be_right(ftact_dataset, tmp_path):
     )  # fmt: skip
     assert proc.returncode == 2 and "amp must be auto, on or off" in proc.stderr
     assert not any((tmp_path / name).exists() for name in "abd")
+
+
+def test_step_clock_counts_past_lerobots_rounded_steps():
+    clock = StepClock(900, 50)  # resumed at 900, one log line every 50 steps
+    printed = ["950", *["1K"] * 10, "2K"]  # 1000..1450 print as 1K, 1500 as 2K
+    assert [clock.next(p) for p in printed] == list(range(950, 1501, 50))

@@ -178,12 +178,13 @@ def train(req: TrainRequest, echo=print) -> Path:
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
     )
     assert proc.stdout is not None
+    clock = StepClock(last_step(req.out) if req.resume else 0, log_freq(req, preset))
     try:
         for line in proc.stdout:
             echo(line.rstrip("\n"))
             m = LOSS_LINE.search(line)
             if m:
-                step = parse_step(m.group(1))
+                step = clock.next(m.group(1))
                 curve.add(step, float(m.group(2)))
                 record.update(step)
     except KeyboardInterrupt:
@@ -196,6 +197,27 @@ def train(req: TrainRequest, echo=print) -> Path:
         raise TrainError(f"lerobot-train exited with {rc}")
     record.update(last_step(req.out), finished=True)
     return req.out / "checkpoints" / "last" / "pretrained_model"
+
+
+class StepClock:
+    """The step of each lerobot log line. lerobot rounds the step it prints past 999
+    ("step:1K" is any of 1000..1499), so from there on the lines are counted: lerobot
+    logs exactly when step % log_freq == 0."""
+
+    def __init__(self, start: int, log_freq: int):
+        self.step, self.log_freq = start, log_freq
+
+    def next(self, printed: str) -> int:
+        exact = printed[-1:].isdigit()
+        self.step = parse_step(printed) if exact else self.step + self.log_freq
+        return self.step
+
+
+def log_freq(req: TrainRequest, preset: Preset) -> int:
+    if req.resume:  # the resumed run keeps its own configuration
+        cfg = req.out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+        return int(json.loads(cfg.read_text())["log_freq"])
+    return req.log_freq or preset.log_freq
 
 
 def last_step(out: Path) -> int:
