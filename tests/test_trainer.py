@@ -52,7 +52,7 @@ def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
     assert run["variant"] == "ftact"
     assert run["amp"] == config["use_amp"] == use_amp("auto", "cpu")  # as lerobot was told
     assert run["step"] == 20 and run["invocations"] == 1 and run["finished"]
-    assert run["episodes"] == 2 and run["frames"] > 0 and run["wall_s"] > 0
+    assert run["episodes"] == 2 and run["frames"] > 0 and run["wall_s"] > run["train_s"] > 0
 
     proc = _train(
         "--dataset",
@@ -73,6 +73,7 @@ def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
     assert (out / "checkpoints" / "000030" / "pretrained_model" / "model.safetensors").is_file()
     again = json.loads((out / "pnr_train.json").read_text())  # summed over both runs
     assert again["step"] == 30 and again["invocations"] == 2 and again["wall_s"] > run["wall_s"]
+    assert again["train_s"] > run["train_s"]
 
 
 def test_refuses_what_cannot_be_right(ftact_dataset, tmp_path):

@@ -109,7 +109,7 @@ def _provenance(ev: dict) -> str:
 def training_table(evals: list[dict]) -> str:
     """One row per distinct checkpoint: the data, preset, steps and time that made it."""
     lines = [
-        "| policy | checkpoint | dataset | episodes / frames | steps | wall time | device |",
+        "| policy | checkpoint | dataset | episodes / frames | steps | training time | device |",
         "|---|---|---|---|---|---|---|",
     ]
     seen = set()
@@ -121,7 +121,7 @@ def training_table(evals: list[dict]) -> str:
         if not rec:
             lines.append(f"| {policy_name(ev)} | `{ev['checkpoint']}` | - | - | - | - | - |")
             continue
-        wall = rec.get("wall_s")
+        wall = rec.get("train_s") or rec.get("wall_s")
         device = rec.get("device", "-") + (" (bf16 autocast)" if rec.get("amp") else "")
         lines.append(
             f"| {policy_name(ev)} | `{ev['checkpoint']}` | `{rec.get('dataset', '-')}` "

@@ -21,6 +21,7 @@ from trainer.presets import PRESETS, Preset
 
 VARIANT_LAYOUT = {"ftact": ("ftact", "ftact_env"), "act": ("act",)}
 LOSS_LINE = re.compile(r"step:(\S+) .*?\bloss:([0-9.eE+-]+)")
+STEP_TIME = re.compile(r"\bupdt_s:([0-9.eE+-]+) data_s:([0-9.eE+-]+)")  # means since last line
 IMAGENET_FILE = "resnet18-f37072fd.pth"  # torchvision's ResNet18 IMAGENET1K_V1 weights
 
 
@@ -186,7 +187,9 @@ def train(req: TrainRequest, echo=print) -> Path:
             if m:
                 step = clock.next(m.group(1))
                 curve.add(step, float(m.group(2)))
-                record.update(step)
+                timers = STEP_TIME.search(line)
+                per_step = sum(map(float, timers.groups())) if timers else 0.0
+                record.update(step, per_step * clock.log_freq)
     except KeyboardInterrupt:
         proc.terminate()
         proc.wait(30)
@@ -228,7 +231,11 @@ def last_step(out: Path) -> int:
 
 class RunRecord:
     """pnr_train.json: what trained this run and how far, rewritten as it goes, so a run
-    killed between sessions still tells its step and its wall time summed over resumes."""
+    killed between sessions still tells its step and its time summed over resumes.
+
+    wall_s is elapsed time (start-up included); train_s sums lerobot's own per-step
+    timers (update + data wait) over the logged intervals, so it leaves out start-up and
+    any time the process was paused."""
 
     def __init__(self, out: Path, facts: dict):
         self.path = out / "pnr_train.json"
@@ -236,10 +243,12 @@ class RunRecord:
         self.prior_wall_s = float(prev.get("wall_s", 0.0))
         self.doc = {**facts, "invocations": int(prev.get("invocations", 0)) + 1}
         self.doc["step"] = int(prev.get("step", 0))
+        self.doc["train_s"] = float(prev.get("train_s", 0.0))
         self.t0 = time.monotonic()
 
-    def update(self, step: int, finished: bool = False) -> None:
+    def update(self, step: int, train_s: float = 0.0, finished: bool = False) -> None:
         self.doc["step"] = max(step, self.doc["step"])
+        self.doc["train_s"] = round(self.doc["train_s"] + train_s, 1)
         self.doc["wall_s"] = round(self.prior_wall_s + time.monotonic() - self.t0, 1)
         self.doc["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S") if finished else None
         if self.path.parent.is_dir():  # lerobot creates the run folder itself
