@@ -113,10 +113,12 @@ class Stack:
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory, checkpoint):  # noqa: F811
     st = Stack(tmp_path_factory.mktemp("faults"), checkpoint)
-    st.launcher.start(ready_timeout_s=180)
-    st.wait_ready()
-    yield st
-    st.launcher.stop()
+    try:  # a stack that never got ready is stopped too, not left running
+        st.launcher.start(ready_timeout_s=180)
+        st.wait_ready()
+        yield st
+    finally:
+        st.launcher.stop()
 
 
 def _session(st: Stack):
