@@ -19,16 +19,17 @@ def training_record(checkpoint: str) -> dict:
     return {}
 
 
-def policy_name(ev_or_checkpoint: dict | str) -> str:
+def record_of(ev: dict) -> dict:
+    """The training record an evaluation carries, else the one beside its checkpoint."""
+    return ev.get("training") or training_record(ev["checkpoint"])
+
+
+def policy_name(ev: dict) -> str:
     """Variant and preset from the training record, else the folder name."""
-    if isinstance(ev_or_checkpoint, dict):
-        rec = ev_or_checkpoint.get("training") or training_record(ev_or_checkpoint["checkpoint"])
-        path = ev_or_checkpoint["checkpoint"]
-    else:
-        rec, path = training_record(ev_or_checkpoint), ev_or_checkpoint
+    rec = record_of(ev)
     if rec:
         return f"{rec['variant'].upper()} ({rec['preset']})"
-    return Path(path).name
+    return Path(ev["checkpoint"]).name
 
 
 def _cell(stat: dict) -> str:
@@ -117,17 +118,17 @@ def training_table(evals: list[dict]) -> str:
         if ev["checkpoint"] in seen:
             continue
         seen.add(ev["checkpoint"])
-        rec = ev.get("training") or training_record(ev["checkpoint"])
+        rec = record_of(ev)
         if not rec:
             lines.append(f"| {policy_name(ev)} | `{ev['checkpoint']}` | - | - | - | - | - |")
             continue
-        wall = rec.get("train_s") or rec.get("wall_s")
+        seconds = rec.get("train_s") or rec.get("wall_s")
         device = rec.get("device", "-") + (" (bf16 autocast)" if rec.get("amp") else "")
         lines.append(
             f"| {policy_name(ev)} | `{ev['checkpoint']}` | `{rec.get('dataset', '-')}` "
             f"({rec.get('layout', '-')}, {'x'.join(map(str, rec.get('image_size', [])))}) | "
             f"{rec.get('episodes', '-')} / {rec.get('frames', '-')} | {rec.get('step', '-')} | "
-            f"{f'{wall / 3600:.1f} h' if wall else '-'} | {device} |"
+            f"{f'{seconds / 3600:.1f} h' if seconds else '-'} | {device} |"
         )
     return "\n".join(lines)
 
@@ -167,16 +168,14 @@ def results_markdown(
 
 def paired(evals: list[dict]) -> list[tuple[dict, dict]]:
     """(FTACT, ACT) evaluations of one split on identical seeds, for the paired test."""
-    out = []
-    for a in evals:
-        for b in evals:
-            ra = a.get("training") or training_record(a["checkpoint"])
-            rb = b.get("training") or training_record(b["checkpoint"])
-            if (
-                ra.get("variant") == "ftact"
-                and rb.get("variant") == "act"
-                and a["split"] == b["split"]
-                and [t["seed"] for t in a["trials"]] == [t["seed"] for t in b["trials"]]
-            ):
-                out.append((a, b))
-    return out
+    variants = [record_of(ev).get("variant") for ev in evals]
+    seeds = [[t["seed"] for t in ev["trials"]] for ev in evals]
+    return [
+        (a, b)
+        for i, a in enumerate(evals)
+        for j, b in enumerate(evals)
+        if variants[i] == "ftact"
+        and variants[j] == "act"
+        and a["split"] == b["split"]
+        and seeds[i] == seeds[j]
+    ]

@@ -86,9 +86,15 @@ def use_amp(amp: str, device: str) -> bool:
     return device == "cpu" and bool(torch.cpu._is_amx_tile_supported())
 
 
-def lerobot_args(req: TrainRequest, preset: Preset, device: str, layout: str) -> list[str]:
+def resume_config(out: Path) -> Path:
+    return out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+
+
+def lerobot_args(
+    req: TrainRequest, preset: Preset, device: str, layout: str, amp: bool
+) -> list[str]:
     if req.resume:
-        cfg = req.out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+        cfg = resume_config(req.out)
         if not cfg.is_file():
             raise TrainError(f"nothing to resume: {cfg} does not exist")
         extra = [f"--steps={req.steps}"] if req.steps else []
@@ -98,7 +104,7 @@ def lerobot_args(req: TrainRequest, preset: Preset, device: str, layout: str) ->
         f"--dataset.root={req.dataset}",
         "--policy.type=act",
         f"--policy.device={device}",
-        f"--policy.use_amp={'true' if use_amp(req.amp, device) else 'false'}",
+        f"--policy.use_amp={'true' if amp else 'false'}",
         "--policy.push_to_hub=false",
         "--wandb.enable=false",
         f"--output_dir={req.out}",
@@ -158,7 +164,8 @@ def train(req: TrainRequest, echo=print) -> Path:
     if req.out.exists() and not req.resume:
         raise TrainError(f"{req.out} exists: pass --resume to continue it, or choose a new --out")
     device = req.device or default_device()
-    args = lerobot_args(req, preset, device, layout)
+    amp = use_amp(req.amp, device)
+    args = lerobot_args(req, preset, device, layout, amp)
     cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_train", *args]
     curve = LossCurve(req.out)  # lerobot creates req.out; the curve's files follow
     record = RunRecord(
@@ -171,7 +178,7 @@ def train(req: TrainRequest, echo=print) -> Path:
             "layout": layout,
             "image_size": meta["image_size"],
             "device": device,
-            "amp": use_amp(req.amp, device),
+            "amp": amp,
             "command": cmd,
         },
     )
@@ -218,8 +225,7 @@ class StepClock:
 
 def log_freq(req: TrainRequest, preset: Preset) -> int:
     if req.resume:  # the resumed run keeps its own configuration
-        cfg = req.out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
-        return int(json.loads(cfg.read_text())["log_freq"])
+        return int(json.loads(resume_config(req.out).read_text())["log_freq"])
     return req.log_freq or preset.log_freq
 
 
