@@ -191,9 +191,10 @@ def test_a_second_recovery_on_the_same_robot_is_refused(stack):
     stack.until_state(rid, TERMINAL, 60)
 
 
-def _newest(folder, pattern="*.mcap"):
-    files = sorted(folder.glob(pattern), key=lambda p: p.stat().st_mtime)
-    return files[-1] if files else None
+def _newest(folder, exclude=frozenset()):
+    """The most recently written MCAP in folder that is not in exclude."""
+    files = set(folder.glob("*.mcap")) - set(exclude)
+    return max(files, key=lambda p: p.stat().st_mtime) if files else None
 
 
 def _size(path) -> int:
@@ -229,15 +230,10 @@ def test_recorder_crash_leaves_a_repairable_file(stack):
     before = set((stack.data / "episodes").glob("*.mcap"))
     rid = stack.post().json()["id"]
     stack.until_state(rid, ("running", "escalated"), 60)
-
-    def recording():
-        new = set((stack.data / "episodes").glob("*.mcap")) - before
-        return max(new, key=lambda p: p.stat().st_mtime) if new else None
-
     # Kill once several flushes are on disk (a fixed sleep holds more or fewer messages
     # depending on how fast this machine runs the lockstep sim).
-    stack.wait(lambda: _size(recording()) >= 48_000, 120, "48 kB recorded")
-    path = recording()
+    stack.wait(lambda: _size(_newest(stack.data / "episodes", before)) >= 48_000, 120, "48 kB")
+    path = _newest(stack.data / "episodes", before)
     stack.kill(f"recorder:{RID}")
     stack.until_state(rid, TERMINAL, 240)
     assert path is not None
