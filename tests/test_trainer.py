@@ -54,6 +54,10 @@ def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
     assert run["step"] == 20 and run["invocations"] == 1 and run["finished"]
     assert run["episodes"] == 2 and run["frames"] > 0 and run["wall_s"] > run["train_s"] > 0
 
+    # as if the run had gone on past its checkpoint at 20 and been killed at 25
+    with open(out / "loss.csv", "a") as f:
+        f.write("25,9.9\n")
+    (out / "pnr_train.json").write_text(json.dumps({**run, "step": 25}))
     proc = _train(
         "--dataset",
         str(ftact_dataset),
@@ -69,7 +73,8 @@ def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     rows = (out / "loss.csv").read_text().splitlines()[1:]
-    assert int(rows[-1].split(",")[0]) == 30
+    assert [int(r.split(",")[0]) for r in rows] == [5, 10, 15, 20, 25, 30]  # 25 retrained
+    assert "9.9" not in {r.split(",")[1] for r in rows}
     assert (out / "checkpoints" / "000030" / "pretrained_model" / "model.safetensors").is_file()
     again = json.loads((out / "pnr_train.json").read_text())  # summed over both runs
     assert again["step"] == 30 and again["invocations"] == 2 and again["wall_s"] > run["wall_s"]

@@ -45,6 +45,8 @@ def test_eval_compare_and_table(checkpoint, tmp_path):  # noqa: F811
             str(out),
             "--compare",
             str(checkpoint),
+            "--workers",
+            "2",
         ],
         cwd=ROOT,
         capture_output=True,
@@ -54,7 +56,9 @@ def test_eval_compare_and_table(checkpoint, tmp_path):  # noqa: F811
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert "| Pick | Press | Place | Total |" in proc.stdout and "McNemar p" in proc.stdout
     result = json.loads(out.read_text())
-    assert [t["seed"] for t in result["trials"]] == [5, 6]
+    assert [t["seed"] for t in result["trials"]] == [5, 6]  # seed order, whichever robot
+    assert {t["robot"] for t in result["trials"]} == {"ghost-01-w1", "ghost-01-w2"}
+    assert result["workers"] == 2
     for t in result["trials"]:
         assert t["sim_s"] >= 2.9 and not t["success"]  # a 20-step policy does not pick
         assert set(t["stages"]) == {"pick", "press", "place"}

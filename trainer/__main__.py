@@ -74,6 +74,7 @@ def _eval_one(
     seed: int,
     max_sim_s: float,
     connect: str | None,
+    workers: int,
     out: Path,
 ) -> dict:
     from rich.progress import Progress
@@ -88,6 +89,7 @@ def _eval_one(
         max_sim_s,
         connect=connect,
         log_dir=out.parent / "eval_logs",
+        workers=workers,
     )
     with Progress(transient=True) as bar:
         task = bar.add_task(f"{checkpoint.name} {split}", total=trials)
@@ -109,6 +111,9 @@ def eval_cmd(
         Path | None, typer.Option(help="A second checkpoint, evaluated on the same seeds.")
     ] = None,
     connect: Annotated[str | None, typer.Option(help="Use a running stack at this router.")] = None,
+    workers: Annotated[
+        int, typer.Option(help="Sim robots running trials side by side (not with --connect).")
+    ] = 1,
 ) -> None:
     """Evaluate a checkpoint in lockstep simulation; print the paper's Table I format."""
     from trainer.report import compare as compare_md
@@ -118,16 +123,18 @@ def eval_cmd(
         raise typer.BadParameter("--split must be trained or untrained")
     if trials < 1:
         raise typer.BadParameter("--trials must be >= 1")
+    if workers < 1 or (connect is not None and workers != 1):
+        raise typer.BadParameter("--workers must be >= 1, and 1 with --connect")
     for ck in (checkpoint, compare):
         if ck is not None and not (ck / "config.json").is_file():
             raise typer.BadParameter(f"no checkpoint at {ck} (config.json missing)")
     setup_logging("warning")
     stem = f"{checkpoint.parent.parent.parent.name}_{split}_s{seed}_n{trials}"
     out = out or Path("runs/evals") / f"{stem}.json"
-    results = [_eval_one(checkpoint, split, trials, seed, max_sim_s, connect, out)]
+    results = [_eval_one(checkpoint, split, trials, seed, max_sim_s, connect, workers, out)]
     if compare is not None:
         other = out.with_name(out.stem + "_compare.json")
-        results.append(_eval_one(compare, split, trials, seed, max_sim_s, connect, other))
+        results.append(_eval_one(compare, split, trials, seed, max_sim_s, connect, workers, other))
     typer.echo(table(results))
     for r in results:
         typer.echo(details(r))

@@ -4,14 +4,19 @@ Each trial: reset the scenario from its seed, claim control for the policy, star
 in lockstep, and judge with the ground-truth stage judge until success, failure or
 the time limit; the supervisor's stage detectors run beside it on the same ticks, so
 their escalation decision can be compared with the truth. Trials use seeds
-seed, seed+1, ... so two checkpoints meet identical scenarios.
+seed, seed+1, ... so two checkpoints meet identical scenarios. With workers > 1 that
+many sim robots run trials side by side (one lockstep clock each, one policy server):
+a lockstep trial is a chain of waits between processes, so a second chain fills the
+idle time; a trial's outcome depends only on its seed, not on which robot ran it.
 """
 
 from __future__ import annotations
 
 import logging
 import subprocess
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -55,6 +60,12 @@ class EvalRequest:
     robot_id: str = "ghost-01"
     connect: str | None = None  # a running stack (router endpoint); default: start one
     log_dir: Path | None = None
+    workers: int = 1  # sim robots running trials side by side (own stack only)
+
+    def robot_ids(self) -> list[str]:
+        if self.workers == 1:
+            return [self.robot_id]
+        return [f"{self.robot_id}-w{k}" for k in range(1, self.workers + 1)]
 
 
 def run_trial(z, rid: str, checkpoint: str, seed: int, split: str, max_sim_s: float) -> dict:
@@ -126,6 +137,7 @@ def run_trial(z, rid: str, checkpoint: str, seed: int, split: str, max_sim_s: fl
     result = judge.result
     return {
         "seed": seed,
+        "robot": rid,
         "success": result.success,
         "stages": dict(result.stages),
         "failure": result.failure or (None if result.success else "time limit"),
@@ -168,37 +180,72 @@ def summarize(trials: list[dict]) -> dict:
     }
 
 
+def run_trials(z, req: EvalRequest, progress=None) -> list[dict]:
+    """Seeds seed..seed+trials-1 shared out to the robots; results in seed order."""
+    checkpoint = str(Path(req.checkpoint).resolve())
+    seeds = iter(range(req.seed, req.seed + req.trials))
+    lock, failed = threading.Lock(), threading.Event()
+    results: dict[int, dict] = {}
+
+    def worker(rid: str) -> None:
+        while not failed.is_set():
+            with lock:
+                seed = next(seeds, None)
+            if seed is None:
+                return
+            try:
+                trial = run_trial(z, rid, checkpoint, seed, req.split, req.max_sim_s)
+            except BaseException:
+                failed.set()
+                raise
+            with lock:
+                results[seed] = trial
+                if progress:
+                    progress(trial)
+
+    rids = req.robot_ids()
+    with ThreadPoolExecutor(len(rids), thread_name_prefix="trial") as pool:
+        for job in [pool.submit(worker, rid) for rid in rids]:
+            job.result()
+    return [results[s] for s in sorted(results)]
+
+
 def evaluate(req: EvalRequest, progress=None) -> dict:
+    if req.workers < 1:
+        raise ValueError("workers must be >= 1")
+    if req.connect is not None and req.workers != 1:
+        raise ValueError("workers > 1 needs its own stack (no --connect)")
     children: list[subprocess.Popen] = []
     log_dir = req.log_dir or Path("runs/eval_logs")
     log_dir.mkdir(parents=True, exist_ok=True)
     endpoint = req.connect or f"tcp/127.0.0.1:{_free_port()}"
-    rid = req.robot_id
+    rids = req.robot_ids()
     try:
         if req.connect is None:
             children.append(
                 _spawn(["-m", "deploy", "router", "--listen", endpoint], log_dir, "router")
             )
-            children.append(
-                _spawn(
-                    [
-                        "-m",
-                        "sim_robot",
-                        "--connect",
-                        endpoint,
-                        "--robot-id",
-                        rid,
-                        "--clock",
-                        "lockstep",
-                        "--split",
-                        req.split,
-                        "--scenario",
-                        str(req.seed),
-                    ],
-                    log_dir,
-                    "sim_robot",
+            for rid in rids:
+                children.append(
+                    _spawn(
+                        [
+                            "-m",
+                            "sim_robot",
+                            "--connect",
+                            endpoint,
+                            "--robot-id",
+                            rid,
+                            "--clock",
+                            "lockstep",
+                            "--split",
+                            req.split,
+                            "--scenario",
+                            str(req.seed),
+                        ],
+                        log_dir,
+                        "sim_robot" if len(rids) == 1 else f"sim_robot-{rid}",
+                    )
                 )
-            )
             children.append(
                 _spawn(
                     ["-m", "services.policy_server", "--connect", endpoint],
@@ -208,23 +255,11 @@ def evaluate(req: EvalRequest, progress=None) -> dict:
             )
         z = open_session(ZenohSettings(connect=[endpoint]))
         watcher = LivelinessWatcher(z)
-        for kind, ident in (("sim_robot", rid), ("policy_server", "policy-server")):
+        expected = [("sim_robot", rid) for rid in rids] + [("policy_server", "policy-server")]
+        for kind, ident in expected:
             if not watcher.wait_for(kind, ident, timeout=120):
                 raise RuntimeError(f"{kind} {ident} did not come up (logs in {log_dir})")
-        trials = []
-        for i in range(req.trials):
-            trials.append(
-                run_trial(
-                    z,
-                    rid,
-                    str(Path(req.checkpoint).resolve()),
-                    req.seed + i,
-                    req.split,
-                    req.max_sim_s,
-                )
-            )
-            if progress:
-                progress(trials[-1])
+        trials = run_trials(z, req, progress)
         watcher.close()
         z.close()
     finally:
@@ -241,6 +276,7 @@ def evaluate(req: EvalRequest, progress=None) -> dict:
         "split": req.split,
         "seed": req.seed,
         "max_sim_s": req.max_sim_s,
+        "workers": req.workers,
         "summary": summarize(trials),
         "trials": trials,
     }

@@ -11,11 +11,20 @@ STAGES = ("pick", "press", "place")
 
 
 def training_record(checkpoint: str) -> dict:
-    """The run's pnr_train.json (see trainer.train.RunRecord), or {} for foreign checkpoints."""
+    """The run's pnr_train.json (see trainer.train.RunRecord), or {} for foreign checkpoints.
+
+    A checkpoint older than the run's newest gets its own step; the run's times then
+    describe the run, not this checkpoint, and are left out."""
     for parent in Path(checkpoint).parents:
         meta = parent / "pnr_train.json"
         if meta.is_file():
-            return json.loads(meta.read_text())
+            rec = json.loads(meta.read_text())
+            step_file = Path(checkpoint).parent / "training_state" / "training_step.json"
+            if step_file.is_file():
+                step = int(json.loads(step_file.read_text())["step"])
+                if step != rec.get("step"):
+                    rec.update(step=step, run_step=rec.get("step"), train_s=None, wall_s=None)
+            return rec
     return {}
 
 

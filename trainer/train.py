@@ -167,9 +167,11 @@ def train(req: TrainRequest, echo=print) -> Path:
     amp = use_amp(req.amp, device)
     args = lerobot_args(req, preset, device, layout, amp)
     cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_train", *args]
-    curve = LossCurve(req.out)  # lerobot creates req.out; the curve's files follow
+    start = last_step(req.out) if req.resume else 0
+    curve = LossCurve(req.out, start)  # lerobot creates req.out; the curve's files follow
     record = RunRecord(
         req.out,
+        start,
         {
             "variant": req.variant,
             "preset": preset.name,
@@ -186,7 +188,7 @@ def train(req: TrainRequest, echo=print) -> Path:
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
     )
     assert proc.stdout is not None
-    clock = StepClock(last_step(req.out) if req.resume else 0, log_freq(req, preset))
+    clock = StepClock(start, log_freq(req, preset))
     try:
         for line in proc.stdout:
             echo(line.rstrip("\n"))
@@ -241,19 +243,20 @@ class RunRecord:
 
     wall_s is elapsed time (start-up included); train_s sums lerobot's own per-step
     timers (update + data wait) over the logged intervals, so it leaves out start-up and
-    any time the process was paused."""
+    any time the process was paused. Both are compute spent: steps past the checkpoint a
+    resume starts from are trained twice and counted twice; step restarts there."""
 
-    def __init__(self, out: Path, facts: dict):
+    def __init__(self, out: Path, start_step: int, facts: dict):
         self.path = out / "pnr_train.json"
         prev = json.loads(self.path.read_text()) if self.path.is_file() else {}
         self.prior_wall_s = float(prev.get("wall_s", 0.0))
         self.doc = {**facts, "invocations": int(prev.get("invocations", 0)) + 1}
-        self.doc["step"] = int(prev.get("step", 0))
+        self.doc["step"] = start_step
         self.doc["train_s"] = float(prev.get("train_s", 0.0))
         self.t0 = time.monotonic()
 
     def update(self, step: int, train_s: float = 0.0, finished: bool = False) -> None:
-        self.doc["step"] = max(step, self.doc["step"])
+        self.doc["step"] = step
         self.doc["train_s"] = round(self.doc["train_s"] + train_s, 1)
         self.doc["wall_s"] = round(self.prior_wall_s + time.monotonic() - self.t0, 1)
         self.doc["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S") if finished else None
@@ -262,12 +265,17 @@ class RunRecord:
 
 
 class LossCurve:
-    """loss.csv and loss.png next to the checkpoints, appended across resumes."""
+    """loss.csv and loss.png next to the checkpoints, appended across resumes. A resume
+    retrains the steps after its checkpoint, so their old rows are dropped first."""
 
-    def __init__(self, out: Path):
+    def __init__(self, out: Path, start_step: int = 0):
         self.csv = out / "loss.csv"
         self.png = out / "loss.png"
         self._last_plot = 0.0
+        if self.csv.is_file():
+            head, *rows = self.csv.read_text().splitlines()
+            kept = [r for r in rows if r and int(r.split(",")[0]) <= start_step]
+            self.csv.write_text("\n".join([head, *kept]) + "\n")
 
     def add(self, step: int, loss: float) -> None:
         if not self.csv.is_file():
