@@ -9,6 +9,10 @@ Place: after Press, the bottle stands on the table within 10 deg of vertical wit
        released (the release), not when the gripper was far enough away.
 Any other bottle knocked over (tilt > 30 deg), or the target falling off the
 table, fails the trial at once.
+
+Beside the stages it keeps how far a failed Pick got (closest approach of the tool
+to the bottle, first finger touch, first two-finger hold), to tell a policy that
+never reaches from one that reaches and does not close.
 """
 
 from __future__ import annotations
@@ -37,6 +41,9 @@ class JudgeResult:
     )  # stage -> time (s) it was achieved
     failure: str | None = None
     last_t: float = 0.0
+    closest_m: float | None = None  # tool site to the target's centre
+    first_touch_s: float | None = None
+    first_hold_s: float | None = None
 
     @property
     def reached(self) -> list[str]:
@@ -47,7 +54,14 @@ class JudgeResult:
         return self.failure is None and self.stages[Stage.PLACE.value] is not None
 
     def as_dict(self) -> dict:
-        return {"stages": dict(self.stages), "failure": self.failure, "success": self.success}
+        return {
+            "stages": dict(self.stages),
+            "failure": self.failure,
+            "success": self.success,
+            "closest_m": self.closest_m,
+            "first_touch_s": self.first_touch_s,
+            "first_hold_s": self.first_hold_s,
+        }
 
 
 class StageJudge:
@@ -94,6 +108,13 @@ class StageJudge:
         on_table = self._contact(truth, self.target, "table") > 0.0
         tilt = target.tilt_deg
         stages = r.stages
+        gripper = np.asarray(truth.gripper_position or [np.inf] * 3)
+        dist = float(np.linalg.norm(gripper - np.asarray(target.position)))
+        r.closest_m = dist if r.closest_m is None else min(r.closest_m, dist)
+        if fingers > 0.0 and r.first_touch_s is None:
+            r.first_touch_s = t
+        if held and r.first_hold_s is None:
+            r.first_hold_s = t
 
         if stages["pick"] is None:
             if held and not on_table and _bottom_above_table(target) > LIFT_M:
@@ -105,7 +126,6 @@ class StageJudge:
             if held and self._touched_table_while_held and tilt <= PRESS_TILT:
                 stages["press"] = t
             return r
-        gripper = np.asarray(truth.gripper_position or [np.inf] * 3)
         clear = float(np.linalg.norm(gripper[:2] - np.asarray(target.position[:2]))) > CLEAR_M or (
             gripper[2] - _top_z(target) > CLEAR_M
         )

@@ -114,6 +114,8 @@ def test_scripted_pnr_is_judged_a_success(kind):
     r = judge.result
     assert r.success, r.as_dict()
     assert r.stages["pick"] < r.stages["press"] < r.stages["place"]
+    assert r.first_touch_s <= r.first_hold_s <= r.stages["pick"]  # how a failed pick is told
+    assert r.closest_m < 0.05
 
 
 def _truth(t: float, tilt: float, contacts: dict, z: float = 0.9, others_tilt: float = 0.0):

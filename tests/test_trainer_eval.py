@@ -65,6 +65,8 @@ def test_eval_compare_and_table(checkpoint, tmp_path):  # noqa: F811
     s = result["summary"]
     assert s["trials"] == 2 and s["total"]["success"] == 0 and s["total"]["ci95"][1] > 0.6
     assert sum(s["escalation_vs_truth"].values()) == 2
+    assert s["pick_failures"]["trials"] == 2 and 0 < s["pick_failures"]["closest_m_median"] < 2
+    assert "Without a Pick (2): the tool came within" in proc.stdout
     md = tmp_path / "RESULTS.md"
     proc = subprocess.run(
         [sys.executable, "-m", "trainer", "table", "--evals", str(out.parent), "--out", str(md)],

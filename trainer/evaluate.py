@@ -142,6 +142,9 @@ def run_trial(z, rid: str, checkpoint: str, seed: int, split: str, max_sim_s: fl
         "stages": dict(result.stages),
         "failure": result.failure or (None if result.success else "time limit"),
         "sim_s": round(sim_t, 3),
+        "closest_m": None if result.closest_m is None else round(result.closest_m, 4),
+        "first_touch_s": result.first_touch_s,
+        "first_hold_s": result.first_hold_s,
         "wall_s": round(time.monotonic() - wall, 2),
         "escalated": tracker.failure is not None,
         "escalation_stage": tracker.failure.stage.value if tracker.failure else None,
@@ -167,9 +170,17 @@ def summarize(trials: list[dict]) -> dict:
     lo, hi = wilson(total, n)
     failed = [not t["success"] for t in trials]
     esc = [t["escalated"] for t in trials]
+    no_pick = [t for t in trials if t["stages"]["pick"] is None]
+    closest = [t["closest_m"] for t in no_pick if t.get("closest_m") is not None]
     return {
         "trials": n,
         "stages": stages,
+        "pick_failures": {  # how far the trials without a Pick got
+            "trials": len(no_pick),
+            "closest_m_median": float(np.median(closest)) if closest else None,
+            "touched": sum(t.get("first_touch_s") is not None for t in no_pick),
+            "held": sum(t.get("first_hold_s") is not None for t in no_pick),
+        },
         "total": {"success": total, "rate": total / n if n else 0.0, "ci95": [lo, hi]},
         "escalation_vs_truth": {
             "escalated_and_failed": sum(e and f for e, f in zip(esc, failed, strict=True)),

@@ -73,12 +73,21 @@ def details(ev: dict) -> str:
         if s["stages"][st]["mean_time_s"] is not None
     )
     e = s["escalation_vs_truth"]
-    return (
+    text = (
         f"- {policy_name(ev)}, {ev['split']}: mean time to stage: {times or '-'}; "
         f"supervisor detectors vs truth: escalated on {e['escalated_and_failed']} failures, "
         f"missed {e['missed_failure']}, escalated {e['escalated_but_succeeded']} successes, "
         f"quiet on {e['quiet_and_succeeded']} successes."
     )
+    pf = s.get("pick_failures")  # older evaluations lack it
+    if pf and pf["trials"]:
+        near = pf["closest_m_median"]
+        text += (
+            f" Without a Pick ({pf['trials']}): the tool came within "
+            f"{'-' if near is None else f'{100 * near:.1f} cm'} of the bottle (median), "
+            f"a finger touched it in {pf['touched']}, both held it in {pf['held']}."
+        )
+    return text
 
 
 def compare(a: dict, b: dict) -> str:
