@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 
+import psutil
 import pytest
 
 from tests.conftest import ROOT
@@ -83,7 +87,46 @@ def test_eval_compare_and_table(checkpoint, tmp_path):  # noqa: F811
     assert (
         policies.count("| FTACT (tiny) |") == 1 and f"| {result['training']['step']} |" in policies
     )
-    assert "python -m trainer eval --checkpoint" in text
+    assert "python -m trainer eval --checkpoint" in text and "--seed 5 --workers 2`" in text
+
+
+def _eval_args(ckpt, out, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "trainer", "eval", "--checkpoint", str(ckpt),
+            "--out", str(out), *extra]  # fmt: skip
+
+
+def test_a_policy_that_stops_itself_fails_its_trial(checkpoint, tmp_path):  # noqa: F811
+    out = tmp_path / "evals" / "stopped.json"
+    env = {**os.environ, "PNR_POLICY_MAX_JUMP_RAD": "1e-6"}  # every chunk is invalid
+    proc = subprocess.run(
+        _eval_args(checkpoint, out, "--trials", "1", "--max-sim-s", "40"),
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    (trial,) = json.loads(out.read_text())["trials"]
+    assert trial["failure"].startswith("policy stopped: 3 invalid chunks in a row")
+    assert trial["sim_s"] < 5 and not trial["success"]  # not 40 s of robot waiting
+
+
+def test_sigterm_stops_the_eval_and_its_stack(checkpoint, tmp_path):  # noqa: F811
+    out = tmp_path / "evals" / "cut.json"
+    proc = subprocess.Popen(
+        _eval_args(checkpoint, out, "--trials", "50", "--workers", "2"),
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    log = out.parent / "eval_logs" / "policy_server.log"
+    deadline = time.monotonic() + 180
+    while not (log.is_file() and log.read_text().count("running") >= 2):
+        assert time.monotonic() < deadline and proc.poll() is None, proc.stdout.read()
+        time.sleep(0.5)
+    children = psutil.Process(proc.pid).children(recursive=True)
+    assert len(children) >= 4  # router, two sim robots, policy server
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(60) == 130
+    assert "interrupted" in proc.stdout.read()
+    gone, alive = psutil.wait_procs(children, timeout=30)
+    assert not alive, [p.cmdline() for p in alive]
+    assert not out.exists()
 
 
 def _ev(variant: str, split: str, seeds: list[int], wins: list[bool]) -> dict:

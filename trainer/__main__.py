@@ -6,6 +6,7 @@ server, judged by sim truth), table (docs/RESULTS.md from stored evaluations).
 """
 
 import json
+import signal
 from pathlib import Path
 from typing import Annotated
 
@@ -99,6 +100,10 @@ def _eval_one(
     return result
 
 
+def _interrupt(*_) -> None:
+    raise KeyboardInterrupt
+
+
 @app.command("eval")
 def eval_cmd(
     checkpoint: Annotated[Path, typer.Option(help="A pretrained_model folder.")],
@@ -129,12 +134,19 @@ def eval_cmd(
         if ck is not None and not (ck / "config.json").is_file():
             raise typer.BadParameter(f"no checkpoint at {ck} (config.json missing)")
     setup_logging("warning")
+    signal.signal(signal.SIGTERM, _interrupt)  # so the stack it started is stopped too
     stem = f"{checkpoint.parent.parent.parent.name}_{split}_s{seed}_n{trials}"
     out = out or Path("runs/evals") / f"{stem}.json"
-    results = [_eval_one(checkpoint, split, trials, seed, max_sim_s, connect, workers, out)]
-    if compare is not None:
-        other = out.with_name(out.stem + "_compare.json")
-        results.append(_eval_one(compare, split, trials, seed, max_sim_s, connect, workers, other))
+    try:
+        results = [_eval_one(checkpoint, split, trials, seed, max_sim_s, connect, workers, out)]
+        if compare is not None:
+            other = out.with_name(out.stem + "_compare.json")
+            results.append(
+                _eval_one(compare, split, trials, seed, max_sim_s, connect, workers, other)
+            )
+    except KeyboardInterrupt:
+        typer.echo("trainer eval: interrupted; nothing written for the unfinished evaluation")
+        raise typer.Exit(130) from None
     typer.echo(table(results))
     for r in results:
         typer.echo(details(r))
@@ -170,6 +182,7 @@ def table_cmd(
     commands = [
         f"python -m trainer eval --checkpoint {r['checkpoint']} --split {r['split']} "
         f"--trials {r['summary']['trials']} --seed {r['seed']}"
+        + (f" --workers {r['workers']}" if r.get("workers", 1) > 1 else "")
         for r in results
     ]
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -33,6 +33,8 @@ from schemas import (
     PolicyAction,
     PolicyRunReply,
     PolicyRunRequest,
+    PolicyState,
+    PolicyStatus,
     SimResetReply,
     SimResetRequest,
     SimTruth,
@@ -68,7 +70,18 @@ class EvalRequest:
         return [f"{self.robot_id}-w{k}" for k in range(1, self.workers + 1)]
 
 
-def run_trial(z, rid: str, checkpoint: str, seed: int, split: str, max_sim_s: float) -> dict:
+def run_trial(
+    z,
+    rid: str,
+    checkpoint: str,
+    seed: int,
+    split: str,
+    max_sim_s: float,
+    stop: threading.Event | None = None,
+) -> dict:
+    """One judged trial. A policy that stops itself (invalid chunks, a failing model)
+    ends the trial as a failure of the policy; a robot that stops ticking, or a trial
+    taking 10x its sim time in wall time, is an error of the set-up and raises."""
     reply = query(
         z, keys.sim_reset(rid), SimResetRequest(seed=seed, split=split), SimResetReply, timeout=30.0
     )
@@ -89,11 +102,14 @@ def run_trial(z, rid: str, checkpoint: str, seed: int, split: str, max_sim_s: fl
         truth,
         TypedSubscriber(z, keys.wrench(rid), Wrench, keep("wrench")),
         TypedSubscriber(z, keys.cmd_joints(rid), JointCommand, keep("cmd")),
+        TypedSubscriber(z, keys.policy_status(rid), PolicyStatus, keep("policy")),
     ]
     policy_id = keys.policy_client_id(rid)
     judge, tracker = StageJudge(), StageTracker()
     t0 = None
     wall = time.monotonic()
+    wall_limit = max(120.0, 10 * max_sim_s)
+    policy_error = None
     try:
         claim = ControlRequest(
             action=ControlAction.CLAIM, client_id=policy_id, source=CommandSource.POLICY
@@ -105,8 +121,9 @@ def run_trial(z, rid: str, checkpoint: str, seed: int, split: str, max_sim_s: fl
         rep = query(z, keys.policy_run(rid), start, PolicyRunReply, timeout=120.0)
         if not rep.ok:
             raise RuntimeError(f"policy refused to start: {rep.reason}")
+        latest.pop("policy", None)  # statuses from before this start are not this run's
         sim_t = 0.0
-        while sim_t < max_sim_s:
+        while sim_t < max_sim_s and not (stop and stop.is_set()):
             got = joints.recv(timeout=2.0)
             if got is None:
                 raise RuntimeError("the robot stopped publishing joint states")
@@ -120,6 +137,12 @@ def run_trial(z, rid: str, checkpoint: str, seed: int, split: str, max_sim_s: fl
                 judge.update(tr[0])
             if judge.result.failure or judge.result.success:
                 break
+            status = latest.get("policy")
+            if status is not None and status.state == PolicyState.ERROR:
+                policy_error = status.error or "policy error"
+                break
+            if time.monotonic() - wall > wall_limit:
+                raise RuntimeError(f"trial {seed} on {rid} passed {wall_limit:.0f} s of wall time")
     finally:
         stop = PolicyRunRequest(action=PolicyAction.STOP, robot_id=rid)
         try:
@@ -135,12 +158,13 @@ def run_trial(z, rid: str, checkpoint: str, seed: int, split: str, max_sim_s: fl
             for s in subs:
                 s.close()
     result = judge.result
+    failure = result.failure or (f"policy stopped: {policy_error}" if policy_error else None)
     return {
         "seed": seed,
         "robot": rid,
         "success": result.success,
         "stages": dict(result.stages),
-        "failure": result.failure or (None if result.success else "time limit"),
+        "failure": failure or (None if result.success else "time limit"),
         "sim_s": round(sim_t, 3),
         "closest_m": None if result.closest_m is None else round(result.closest_m, 4),
         "first_touch_s": result.first_touch_s,
@@ -205,19 +229,27 @@ def run_trials(z, req: EvalRequest, progress=None) -> list[dict]:
             if seed is None:
                 return
             try:
-                trial = run_trial(z, rid, checkpoint, seed, req.split, req.max_sim_s)
+                trial = run_trial(z, rid, checkpoint, seed, req.split, req.max_sim_s, failed)
             except BaseException:
                 failed.set()
                 raise
+            if failed.is_set():  # cut short because another robot failed: not a result
+                return
             with lock:
                 results[seed] = trial
                 if progress:
                     progress(trial)
 
     rids = req.robot_ids()
-    with ThreadPoolExecutor(len(rids), thread_name_prefix="trial") as pool:
+    pool = ThreadPoolExecutor(len(rids), thread_name_prefix="trial")
+    try:
         for job in [pool.submit(worker, rid) for rid in rids]:
             job.result()
+    except BaseException:  # Ctrl-C or SIGTERM included: stop the other robots' trials
+        failed.set()
+        raise
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
     return [results[s] for s in sorted(results)]
 
 
