@@ -129,6 +129,23 @@ def test_sigterm_stops_the_eval_and_its_stack(checkpoint, tmp_path):  # noqa: F8
     assert not out.exists()
 
 
+def test_probe_swaps_inputs_per_stage(checkpoint, tmp_path):  # noqa: F811
+    dataset = checkpoint.parents[3] / "ds"  # the fixture's synthetic episodes (no truth)
+    out = tmp_path / "probe.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "trainer", "probe", "--checkpoint", str(checkpoint),
+         "--dataset", str(dataset), "--episodes", "2", "--every", "10", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "| stage (detected) | frames | policy L1 |" in proc.stdout
+    result = json.loads(out.read_text())
+    assert result["labels"] == "detected" and result["episodes"] == [0, 1]
+    assert sum(s["frames"] for s in result["stages"].values()) >= 10
+    for s in result["stages"].values():  # an FTACT checkpoint: the wrench was swapped too
+        assert min(s["policy_l1"], s["other_images_l1"], s["other_wrench_l1"]) >= 0
+
+
 def _ev(variant: str, split: str, seeds: list[int], wins: list[bool]) -> dict:
     trials = [
         {"seed": s, "success": w, "stages": {"pick": 1.0, "press": 2.0 if w else None,

@@ -2,7 +2,8 @@
 simulation.
 
 train (stock lerobot-train with a preset), eval (lockstep sim through the policy
-server, judged by sim truth), table (docs/RESULTS.md from stored evaluations).
+server, judged by sim truth), probe (what a checkpoint relies on, offline), table
+(docs/RESULTS.md from stored evaluations).
 """
 
 import json
@@ -154,6 +155,45 @@ def eval_cmd(
         typer.echo("")
         typer.echo(compare_md(results[0], results[1]))
     typer.echo(f"written: {out}")
+
+
+@app.command("probe")
+def probe_cmd(
+    checkpoint: Annotated[Path, typer.Option(help="A pretrained_model folder.")],
+    dataset: Annotated[Path, typer.Option(help="A dataset with the checkpoint's layout.")],
+    episodes: Annotated[int, typer.Option(help="Probe the dataset's last N episodes.")] = 8,
+    every: Annotated[int, typer.Option(help="Frames between samples.")] = 25,
+    out: Annotated[Path | None, typer.Option(help="Also write the result as JSON.")] = None,
+    repo_id: Annotated[str, typer.Option(help="The dataset's repo id.")] = "local/pnr",
+) -> None:
+    """What a checkpoint relies on per stage: its action error with images or wrench
+    taken from another episode, against repeating the current joints."""
+    from rich.progress import Progress
+
+    from trainer.probe import ProbeRequest, probe, probe_table
+
+    if not (checkpoint / "config.json").is_file():
+        raise typer.BadParameter(f"no checkpoint at {checkpoint} (config.json missing)")
+    if not (dataset / "meta" / "info.json").is_file():
+        raise typer.BadParameter(f"no dataset at {dataset} (meta/info.json missing)")
+    if episodes < 1 or every < 1:
+        raise typer.BadParameter("--episodes and --every must be >= 1")
+    setup_logging("warning")
+    req = ProbeRequest(checkpoint, dataset, episodes, every, repo_id=repo_id)
+    with Progress(transient=True) as bar:
+        task = bar.add_task("probing", total=None)
+        try:
+            result = probe(
+                req, progress=lambda n, total: bar.update(task, completed=n, total=total)
+            )
+        except ValueError as err:
+            typer.echo(f"trainer probe: {err}", err=True)
+            raise typer.Exit(2) from None
+    typer.echo(probe_table(result))
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2))
+        typer.echo(f"written: {out}")
 
 
 @app.command("table")
