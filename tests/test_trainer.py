@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
+import time
 
+import psutil
 import pytest
 
 from recorder.convert import ConvertOptions, convert
@@ -79,6 +82,26 @@ def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
     again = json.loads((out / "pnr_train.json").read_text())  # summed over both runs
     assert again["step"] == 30 and again["invocations"] == 2 and again["wall_s"] > run["wall_s"]
     assert again["train_s"] > run["train_s"]
+
+
+def test_sigterm_stops_lerobot_train_too(ftact_dataset, tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "trainer", "train", "--dataset", str(ftact_dataset),
+         "--variant", "ftact", "--preset", "tiny", "--out", str(out), "--steps", "100000"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 240
+    while not (out / "loss.csv").is_file():  # lerobot is training
+        assert time.monotonic() < deadline and proc.poll() is None, proc.stdout.read()[-2000:]
+        time.sleep(0.5)
+    children = psutil.Process(proc.pid).children(recursive=True)
+    assert any("lerobot_train" in " ".join(c.cmdline()) for c in children)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(60) == 130
+    assert "resume from the last checkpoint" in proc.stdout.read()
+    gone, alive = psutil.wait_procs(children, timeout=30)
+    assert not alive, [c.cmdline() for c in alive]
 
 
 def test_refuses_what_cannot_be_right(ftact_dataset, tmp_path):

@@ -18,6 +18,10 @@ from services.fabric.cli import setup_logging
 app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
 
 
+def _interrupt(*_) -> None:
+    raise KeyboardInterrupt
+
+
 @app.command("train")
 def train_cmd(
     dataset: Annotated[Path, typer.Option(help="Dataset folder from `recorder convert`.")],
@@ -60,8 +64,12 @@ def train_cmd(
         resume=resume,
         seed=seed,
     )
+    signal.signal(signal.SIGTERM, _interrupt)  # stop lerobot-train with it
     try:
         ckpt = train(req)
+    except KeyboardInterrupt:
+        typer.echo(f"trainer train: interrupted; resume from the last checkpoint in {out}")
+        raise typer.Exit(130) from None
     except TrainError as err:
         typer.echo(f"trainer train: {err}", err=True)
         raise typer.Exit(2) from None
@@ -99,10 +107,6 @@ def _eval_one(
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
     return result
-
-
-def _interrupt(*_) -> None:
-    raise KeyboardInterrupt
 
 
 @app.command("eval")
