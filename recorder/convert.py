@@ -29,6 +29,7 @@ import numpy as np
 from recorder.align import CAMERAS, Aligned, Episode, EpisodeError, align, load_episode
 from recorder.labels import EpisodeLabels, label_episode
 from schemas import JOINT_NAMES
+from services.fabric.cli import raise_interrupt
 from services.observation import WRENCH_NAMES, ImageError, decode_image, state_vector
 
 log = logging.getLogger(__name__)
@@ -386,7 +387,7 @@ def convert(inputs: list[Path], opts: ConvertOptions) -> ConvertReport:
     files = list(dict.fromkeys([*(p for p in rebuild if p.is_file()), *inputs]))
     results: list[FileResult] = []
     interrupted = False
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    previous = signal.signal(signal.SIGTERM, raise_interrupt)
     progress = Progress(
         "[progress.description]{task.description}",
         BarColumn(),
@@ -424,10 +425,6 @@ def convert(inputs: list[Path], opts: ConvertOptions) -> ConvertReport:
         signal.signal(signal.SIGTERM, previous)
         conv.finish()
     return ConvertReport(opts.out, results, time.monotonic() - t0, interrupted)
-
-
-def _raise_interrupt(*_) -> None:
-    raise KeyboardInterrupt
 
 
 def print_report(report: ConvertReport) -> None:

@@ -109,8 +109,9 @@ class StageJudge:
         tilt = target.tilt_deg
         stages = r.stages
         gripper = np.asarray(truth.gripper_position or [np.inf] * 3)
-        dist = float(np.linalg.norm(gripper - np.asarray(target.position)))
-        r.closest_m = dist if r.closest_m is None else min(r.closest_m, dist)
+        if truth.gripper_position is not None:
+            dist = float(np.linalg.norm(gripper - np.asarray(target.position)))
+            r.closest_m = dist if r.closest_m is None else min(r.closest_m, dist)
         if fingers > 0.0 and r.first_touch_s is None:
             r.first_touch_s = t
         if held and r.first_hold_s is None:

@@ -13,13 +13,9 @@ from typing import Annotated
 
 import typer
 
-from services.fabric.cli import setup_logging
+from services.fabric.cli import raise_interrupt, setup_logging
 
 app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
-
-
-def _interrupt(*_) -> None:
-    raise KeyboardInterrupt
 
 
 @app.command("train")
@@ -64,7 +60,7 @@ def train_cmd(
         resume=resume,
         seed=seed,
     )
-    signal.signal(signal.SIGTERM, _interrupt)  # stop lerobot-train with it
+    signal.signal(signal.SIGTERM, raise_interrupt)  # stop lerobot-train with it
     try:
         ckpt = train(req)
     except KeyboardInterrupt:
@@ -139,7 +135,7 @@ def eval_cmd(
         if ck is not None and not (ck / "config.json").is_file():
             raise typer.BadParameter(f"no checkpoint at {ck} (config.json missing)")
     setup_logging("warning")
-    signal.signal(signal.SIGTERM, _interrupt)  # so the stack it started is stopped too
+    signal.signal(signal.SIGTERM, raise_interrupt)  # so the stack it started is stopped too
     stem = f"{checkpoint.parent.parent.parent.name}_{split}_s{seed}_n{trials}"
     out = out or Path("runs/evals") / f"{stem}.json"
     try:

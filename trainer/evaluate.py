@@ -77,7 +77,7 @@ def run_trial(
     seed: int,
     split: str,
     max_sim_s: float,
-    stop: threading.Event | None = None,
+    cancel: threading.Event | None = None,
 ) -> dict:
     """One judged trial. A policy that stops itself (invalid chunks, a failing model)
     ends the trial as a failure of the policy; a robot that stops ticking, or a trial
@@ -123,7 +123,7 @@ def run_trial(
             raise RuntimeError(f"policy refused to start: {rep.reason}")
         latest.pop("policy", None)  # statuses from before this start are not this run's
         sim_t = 0.0
-        while sim_t < max_sim_s and not (stop and stop.is_set()):
+        while sim_t < max_sim_s and not (cancel and cancel.is_set()):
             got = joints.recv(timeout=2.0)
             if got is None:
                 raise RuntimeError("the robot stopped publishing joint states")

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 STAGE_NAMES = {0: "pick", 1: "press", 2: "place", 3: "done"}
+IMAGES = "observation.images."
 WRENCH = slice(10, 16)  # observation.state of the ftact layout: 10 joints + 6 wrench
 
 
@@ -63,7 +64,7 @@ def probe(req: ProbeRequest, progress=None) -> dict:
     ]
 
     def predict(frame: dict, st: np.ndarray) -> np.ndarray:
-        batch = {k: v for k, v in frame.items() if k.startswith("observation.images.")}
+        batch = {k: v for k, v in frame.items() if k.startswith(IMAGES)}
         batch["observation.state"] = torch.from_numpy(st)
         batch["task"] = policy.task
         with torch.inference_mode():
@@ -76,7 +77,7 @@ def probe(req: ProbeRequest, progress=None) -> dict:
         same_stage = np.flatnonzero((stage == stage[i]) & (episode != episode[i]))
         j = int(rng.choice(same_stage)) if len(same_stage) else i
         frame, other = ds[int(i)], ds[j]
-        swapped = {**frame, **{k: v for k, v in other.items() if "images" in k}}
+        swapped = {**frame, **{k: v for k, v in other.items() if k.startswith(IMAGES)}}
 
         def err(pred: np.ndarray, target=target) -> float:
             return float(np.abs(pred - target).mean())

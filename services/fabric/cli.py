@@ -45,3 +45,9 @@ def setup_logging(level: str = "info") -> None:
         level=getattr(logging, level.upper(), logging.INFO),
         format="%(asctime)s %(levelname)s %(name)s %(message)s",
     )
+
+
+def raise_interrupt(*_) -> None:
+    """A SIGTERM handler: stop the way Ctrl-C does, so `finally` blocks stop children and
+    finish files."""
+    raise KeyboardInterrupt
