@@ -15,6 +15,7 @@ import pytest
 from tests.conftest import ROOT
 from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
 from trainer.evaluate import summarize
+from trainer.journal import JournalError, TrialJournal, journal_path
 from trainer.report import paired, results_markdown
 from trainer.stats import mcnemar_exact, wilson
 
@@ -108,25 +109,70 @@ def test_a_policy_that_stops_itself_fails_its_trial(checkpoint, tmp_path):  # no
     assert trial["sim_s"] < 5 and not trial["success"]  # not 40 s of robot waiting
 
 
-def test_sigterm_stops_the_eval_and_its_stack(checkpoint, tmp_path):  # noqa: F811
+def test_sigterm_stops_the_eval_and_its_stack_and_resume_keeps_its_trials(checkpoint, tmp_path):  # noqa: F811, E501
     out = tmp_path / "evals" / "cut.json"
+    journal = journal_path(out)
+    args = _eval_args(checkpoint, out, "--max-sim-s", "2", "--workers", "2")
     proc = subprocess.Popen(
-        _eval_args(checkpoint, out, "--trials", "50", "--workers", "2"),
+        [*args, "--trials", "50"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
-    log = out.parent / "eval_logs" / "policy_server.log"
-    deadline = time.monotonic() + 180
-    while not (log.is_file() and log.read_text().count("running") >= 2):
+    deadline = time.monotonic() + 240
+    while not (journal.is_file() and len(journal.read_text().splitlines()) >= 2):
         assert time.monotonic() < deadline and proc.poll() is None, proc.stdout.read()
-        time.sleep(0.5)
+        time.sleep(0.2)
     children = psutil.Process(proc.pid).children(recursive=True)
     assert len(children) >= 4  # router, two sim robots, policy server
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(60) == 130
-    assert "interrupted" in proc.stdout.read()
+    assert "--resume" in proc.stdout.read()
     gone, alive = psutil.wait_procs(children, timeout=30)
     assert not alive, [p.cmdline() for p in alive]
     assert not out.exists()
+    kept = {
+        json.loads(line)["seed"]: json.loads(line) for line in journal.read_text().splitlines()[1:]
+    }
+    assert kept and len(kept) < 50
+
+    again = subprocess.run([*args, "--trials", "50"], cwd=ROOT, capture_output=True, text=True)
+    assert again.returncode == 2 and "pass --resume" in again.stderr  # not silently redone
+    n = max(kept) + 2  # at least one trial still to run
+    resumed = subprocess.run(
+        [*args, "--trials", str(n), "--resume"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert resumed.returncode == 0, resumed.stdout[-2000:] + resumed.stderr[-2000:]
+    assert f"{len(kept)} of {n} trials kept" in resumed.stdout
+    result = json.loads(out.read_text())
+    assert [t["seed"] for t in result["trials"]] == list(range(n))
+    assert result["trials_resumed"] == len(kept) and result["summary"]["trials"] == n
+    for t in result["trials"]:
+        if t["seed"] in kept:
+            assert t == kept[t["seed"]]  # the judged trial itself, not a rerun
+    assert not journal.exists()
+
+
+def test_journal_keeps_whole_lines_under_the_same_conditions(tmp_path):
+    path = tmp_path / "e.json.partial.jsonl"
+    cond = {"checkpoint": "/c", "split": "trained", "max_sim_s": 45.0}
+    j = TrialJournal(path, cond)
+    assert j.open(resume=False) == {}
+    j.add({"seed": 3, "success": True})
+    j.close()
+    with path.open("a") as f:
+        f.write('{"seed": 4, "succ')  # killed mid-write
+    with pytest.raises(JournalError, match="holds 1 finished trials"):
+        TrialJournal(path, cond).open(resume=False)
+    with pytest.raises(JournalError, match="not {"):
+        TrialJournal(path, {**cond, "split": "untrained"}).open(resume=True)
+    j = TrialJournal(path, cond)
+    assert j.open(resume=True) == {3: {"seed": 3, "success": True}}
+    j.add({"seed": 5, "success": False})
+    j.finish()
+    assert not path.exists()
+    path.write_text("not json\n")
+    with pytest.raises(JournalError, match="not a trial journal"):
+        TrialJournal(path, cond).open(resume=True)
 
 
 def test_probe_swaps_inputs_per_stage(checkpoint, tmp_path):  # noqa: F811

@@ -82,10 +82,14 @@ def _eval_one(
     connect: str | None,
     workers: int,
     out: Path,
+    resume: bool,
 ) -> dict:
+    """One checkpoint's evaluation; each finished trial goes to a journal next to out
+    first, so an interrupted run can go on with --resume."""
     from rich.progress import Progress
 
     from trainer.evaluate import EvalRequest, evaluate
+    from trainer.journal import TrialJournal, journal_path, trials_in
 
     req = EvalRequest(
         checkpoint,
@@ -97,11 +101,28 @@ def _eval_one(
         log_dir=out.parent / "eval_logs",
         workers=workers,
     )
-    with Progress(transient=True) as bar:
-        task = bar.add_task(f"{checkpoint.name} {split}", total=trials)
-        result = evaluate(req, progress=lambda _t: bar.advance(task))
-    out.parent.mkdir(parents=True, exist_ok=True)
+    conditions = {"checkpoint": str(checkpoint.resolve()), "split": split, "max_sim_s": max_sim_s}
+    journal = TrialJournal(journal_path(out), conditions)
+    done = journal.open(resume)
+    if resume:
+        done = trials_in(out, conditions) | done
+    kept = sum(s in done for s in range(seed, seed + trials))
+    if kept:
+        typer.echo(f"{checkpoint.parent.parent.parent.name} {split}: {kept} of {trials} trials "
+                   "kept from the interrupted run")  # fmt: skip
+
+    def finished(trial: dict) -> None:
+        journal.add(trial)
+        bar.advance(task)
+
+    try:
+        with Progress(transient=True) as bar:
+            task = bar.add_task(f"{checkpoint.name} {split}", total=trials, completed=kept)
+            result = evaluate(req, progress=finished, done=done)
+    finally:
+        journal.close()
     out.write_text(json.dumps(result, indent=2))
+    journal.finish()
     return result
 
 
@@ -120,8 +141,13 @@ def eval_cmd(
     workers: Annotated[
         int, typer.Option(help="Sim robots running trials side by side (not with --connect).")
     ] = 1,
+    resume: Annotated[
+        bool,
+        typer.Option("--resume", help="Keep the trials an interrupted run of this eval finished."),
+    ] = False,
 ) -> None:
     """Evaluate a checkpoint in lockstep simulation; print the paper's Table I format."""
+    from trainer.journal import JournalError
     from trainer.report import compare as compare_md
     from trainer.report import details, table
 
@@ -138,16 +164,23 @@ def eval_cmd(
     signal.signal(signal.SIGTERM, raise_interrupt)  # so the stack it started is stopped too
     stem = f"{checkpoint.parent.parent.parent.name}_{split}_s{seed}_n{trials}"
     out = out or Path("runs/evals") / f"{stem}.json"
+    runs = [(checkpoint, out)]
+    if compare is not None:
+        runs.append((compare, out.with_name(out.stem + "_compare.json")))
     try:
-        results = [_eval_one(checkpoint, split, trials, seed, max_sim_s, connect, workers, out)]
-        if compare is not None:
-            other = out.with_name(out.stem + "_compare.json")
-            results.append(
-                _eval_one(compare, split, trials, seed, max_sim_s, connect, workers, other)
-            )
+        results = [
+            _eval_one(ck, split, trials, seed, max_sim_s, connect, workers, path, resume)
+            for ck, path in runs
+        ]
     except KeyboardInterrupt:
-        typer.echo("trainer eval: interrupted; nothing written for the unfinished evaluation")
+        typer.echo(
+            "trainer eval: interrupted; the finished trials are kept: run the same command "
+            "with --resume to go on"
+        )
         raise typer.Exit(130) from None
+    except JournalError as err:
+        typer.echo(f"trainer eval: {err}", err=True)
+        raise typer.Exit(2) from None
     typer.echo(table(results))
     for r in results:
         typer.echo(details(r))

@@ -215,12 +215,14 @@ def summarize(trials: list[dict]) -> dict:
     }
 
 
-def run_trials(z, req: EvalRequest, progress=None) -> list[dict]:
-    """Seeds seed..seed+trials-1 shared out to the robots; results in seed order."""
+def run_trials(z, req: EvalRequest, progress=None, done: dict[int, dict] | None = None):
+    """Seeds seed..seed+trials-1 shared out to the robots, less those already done (a
+    resumed evaluation); results in seed order."""
     checkpoint = str(Path(req.checkpoint).resolve())
-    seeds = iter(range(req.seed, req.seed + req.trials))
+    wanted = range(req.seed, req.seed + req.trials)
+    results = {s: t for s, t in (done or {}).items() if s in wanted}
+    seeds = iter([s for s in wanted if s not in results])
     lock, failed = threading.Lock(), threading.Event()
-    results: dict[int, dict] = {}
 
     def worker(rid: str) -> None:
         while not failed.is_set():
@@ -253,7 +255,8 @@ def run_trials(z, req: EvalRequest, progress=None) -> list[dict]:
     return [results[s] for s in sorted(results)]
 
 
-def evaluate(req: EvalRequest, progress=None) -> dict:
+def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = None) -> dict:
+    """Start a stack (or use req.connect), run the trials not in done, judge them all."""
     if req.workers < 1:
         raise ValueError("workers must be >= 1")
     if req.connect is not None and req.workers != 1:
@@ -302,7 +305,7 @@ def evaluate(req: EvalRequest, progress=None) -> dict:
         for kind, ident in expected:
             if not watcher.wait_for(kind, ident, timeout=120):
                 raise RuntimeError(f"{kind} {ident} did not come up (logs in {log_dir})")
-        trials = run_trials(z, req, progress)
+        trials = run_trials(z, req, progress, done)
         watcher.close()
         z.close()
     finally:
@@ -320,6 +323,7 @@ def evaluate(req: EvalRequest, progress=None) -> dict:
         "seed": req.seed,
         "max_sim_s": req.max_sim_s,
         "workers": req.workers,
+        "trials_resumed": sum(t["seed"] in (done or {}) for t in trials),
         "summary": summarize(trials),
         "trials": trials,
     }
