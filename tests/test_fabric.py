@@ -219,3 +219,29 @@ def test_plain_zenoh_subscriber_can_decode_images(session):
     header = json.loads(smp.attachment.to_bytes())
     assert header["frame_id"] == "head" and header["timestamp"] == {"sec": 0, "nsec": 5}
     plain.undeclare()
+
+
+def test_a_second_sigterm_does_not_cut_the_clean_up_short():
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    code = (
+        "import signal, sys, time\n"
+        "from services.fabric.cli import raise_interrupt\n"
+        "signal.signal(signal.SIGTERM, raise_interrupt)\n"
+        "try:\n"
+        "    print('ready', flush=True); time.sleep(30)\n"
+        "except KeyboardInterrupt:\n"
+        "    print('cleaning', flush=True); time.sleep(1.0); print('clean', flush=True)\n"
+        "    sys.exit(130)\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+    assert proc.stdout.readline().strip() == "ready"
+    proc.send_signal(signal.SIGTERM)
+    assert proc.stdout.readline().strip() == "cleaning"
+    proc.send_signal(signal.SIGTERM)  # e.g. a second `kill` or docker stop's repeat
+    assert proc.wait(10) == 130 and proc.stdout.read().strip() == "clean"

@@ -128,3 +128,15 @@ def test_a_checkpoint_answers_every_lockstep_tick(session, stack, checkpoint):
     assert st.state == s.PolicyState.STOPPED
     assert st.chunks >= len(answered) // 10 and st.invalid_outputs == 0
     assert st.latency_p50_ms is not None and st.checkpoint == str(checkpoint.resolve())
+
+
+def test_a_stopped_runner_ignores_a_late_status_publish(session, checkpoint):
+    """The server's status loop may still hold a runner that a START just replaced."""
+    from services.policy_server.checkpoint import LoadedPolicy
+    from services.policy_server.runner import RobotRunner
+    from services.policy_server.settings import PolicyServerSettings
+
+    runner = RobotRunner(session, RID, LoadedPolicy(checkpoint, "cpu"), PolicyServerSettings())
+    runner.stop()
+    runner.publish_status()  # raised "Undeclared publisher" and killed the server
+    runner.stop()  # a second stop is harmless too

@@ -152,6 +152,30 @@ def test_sigterm_stops_the_eval_and_its_stack_and_resume_keeps_its_trials(checkp
     assert not journal.exists()
 
 
+def test_a_stack_part_that_dies_ends_the_eval_promptly_and_keeps_its_trials(checkpoint, tmp_path):  # noqa: F811, E501
+    out = tmp_path / "evals" / "died.json"
+    journal = journal_path(out)
+    args = _eval_args(checkpoint, out, "--max-sim-s", "2", "--workers", "2", "--trials", "50")
+    proc = subprocess.Popen(
+        args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )  # noqa: E501
+    deadline = time.monotonic() + 240
+    while not (journal.is_file() and len(journal.read_text().splitlines()) >= 2):
+        assert time.monotonic() < deadline and proc.poll() is None, proc.stdout.read()
+        time.sleep(0.2)
+    children = psutil.Process(proc.pid).children(recursive=True)
+    (server,) = [c for c in children if "services.policy_server" in c.cmdline()]
+    server.kill()
+    killed = time.monotonic()
+    assert proc.wait(90) == 1  # both robots' trials end: no thread left waiting
+    assert time.monotonic() - killed < 60
+    text = proc.stdout.read()
+    assert "trainer eval: a trial failed" in text and "--resume" in text, text[-2000:]
+    gone, alive = psutil.wait_procs(children, timeout=30)
+    assert not alive, [p.cmdline() for p in alive]
+    assert not out.exists() and len(journal.read_text().splitlines()) >= 2
+
+
 def test_journal_keeps_whole_lines_under_the_same_conditions(tmp_path):
     path = tmp_path / "e.json.partial.jsonl"
     cond = {"checkpoint": "/c", "split": "trained", "max_sim_s": 45.0}

@@ -147,6 +147,7 @@ def eval_cmd(
     ] = False,
 ) -> None:
     """Evaluate a checkpoint in lockstep simulation; print the paper's Table I format."""
+    from services.fabric import QueryError
     from trainer.journal import JournalError
     from trainer.report import compare as compare_md
     from trainer.report import details, table
@@ -181,6 +182,12 @@ def eval_cmd(
     except JournalError as err:
         typer.echo(f"trainer eval: {err}", err=True)
         raise typer.Exit(2) from None
+    except (RuntimeError, QueryError) as err:  # a set-up error, not a policy's failure
+        typer.echo(
+            f"trainer eval: a trial failed: {err}; the finished trials are kept: run the "
+            "same command with --resume to go on"
+        )
+        raise typer.Exit(1) from None
     typer.echo(table(results))
     for r in results:
         typer.echo(details(r))

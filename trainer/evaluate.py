@@ -16,7 +16,7 @@ import logging
 import subprocess
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -215,14 +215,23 @@ def summarize(trials: list[dict]) -> dict:
     }
 
 
-def run_trials(z, req: EvalRequest, progress=None, done: dict[int, dict] | None = None):
+def run_trials(
+    z,
+    req: EvalRequest,
+    progress=None,
+    done: dict[int, dict] | None = None,
+    missing: Callable[[], list[str]] | None = None,
+):
     """Seeds seed..seed+trials-1 shared out to the robots, less those already done (a
-    resumed evaluation); results in seed order."""
+    resumed evaluation); results in seed order. The first trial error, or a stack part
+    that `missing()` names as gone, ends them all at once: the robots' threads are
+    daemons, so none is waited for in a query to a process that is no longer there."""
     checkpoint = str(Path(req.checkpoint).resolve())
     wanted = range(req.seed, req.seed + req.trials)
     results = {s: t for s, t in (done or {}).items() if s in wanted}
     seeds = iter([s for s in wanted if s not in results])
     lock, failed = threading.Lock(), threading.Event()
+    errors: list[BaseException] = []
 
     def worker(rid: str) -> None:
         while not failed.is_set():
@@ -232,9 +241,11 @@ def run_trials(z, req: EvalRequest, progress=None, done: dict[int, dict] | None 
                 return
             try:
                 trial = run_trial(z, rid, checkpoint, seed, req.split, req.max_sim_s, failed)
-            except BaseException:
+            except BaseException as err:  # noqa: BLE001 - handed to the main thread
+                with lock:
+                    errors.append(err)
                 failed.set()
-                raise
+                return
             if failed.is_set():  # cut short because another robot failed: not a result
                 return
             with lock:
@@ -242,16 +253,24 @@ def run_trials(z, req: EvalRequest, progress=None, done: dict[int, dict] | None 
                 if progress:
                     progress(trial)
 
-    rids = req.robot_ids()
-    pool = ThreadPoolExecutor(len(rids), thread_name_prefix="trial")
+    threads = [
+        threading.Thread(target=worker, args=(rid,), daemon=True, name=f"trial-{rid}")
+        for rid in req.robot_ids()
+    ]
+    for th in threads:
+        th.start()
     try:
-        for job in [pool.submit(worker, rid) for rid in rids]:
-            job.result()
-    except BaseException:  # Ctrl-C or SIGTERM included: stop the other robots' trials
+        while alive := [th for th in threads if th.is_alive()]:
+            alive[0].join(0.5)
+            if errors:
+                raise errors[0]
+            gone = missing() if missing else []
+            if gone:
+                raise RuntimeError(f"{', '.join(gone)} went away")
+        if errors:
+            raise errors[0]
+    finally:  # Ctrl-C or SIGTERM included: stop the other robots' trials
         failed.set()
-        raise
-    finally:
-        pool.shutdown(wait=False, cancel_futures=True)
     return [results[s] for s in sorted(results)]
 
 
@@ -266,6 +285,7 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
     log_dir.mkdir(parents=True, exist_ok=True)
     endpoint = req.connect or f"tcp/127.0.0.1:{_free_port()}"
     rids = req.robot_ids()
+    z = None
     try:
         if req.connect is None:
             children.append(
@@ -305,10 +325,15 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
         for kind, ident in expected:
             if not watcher.wait_for(kind, ident, timeout=120):
                 raise RuntimeError(f"{kind} {ident} did not come up (logs in {log_dir})")
-        trials = run_trials(z, req, progress, done)
-        watcher.close()
-        z.close()
+
+        def missing() -> list[str]:
+            gone = [f"{k} {i}" for k, i in expected if not watcher.is_alive(k, i)]
+            return [f"{', '.join(gone)} (logs in {log_dir})"] if gone else []
+
+        trials = run_trials(z, req, progress, done, missing)
     finally:
+        if z is not None:  # its callback threads would keep the interpreter from exiting
+            z.close()
         for c in reversed(children):
             c.terminate()
         for c in children:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import signal
 from typing import Annotated
 
 import typer
@@ -47,7 +48,9 @@ def setup_logging(level: str = "info") -> None:
     )
 
 
-def raise_interrupt(*_) -> None:
+def raise_interrupt(signum: int, _frame=None) -> None:
     """A SIGTERM handler: stop the way Ctrl-C does, so `finally` blocks stop children and
-    finish files."""
+    finish files. Once: a second SIGTERM during that clean-up is ignored rather than
+    cutting it short (SIGKILL still ends the process)."""
+    signal.signal(signum, signal.SIG_IGN)
     raise KeyboardInterrupt

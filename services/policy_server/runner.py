@@ -68,6 +68,8 @@ class RobotRunner:
         self._ticks: queue.Queue[JointState] = queue.Queue(maxsize=8)
         self._stop = threading.Event()
         self._wake = threading.Event()
+        self._pub_lock = threading.Lock()  # no put on a publisher stop() has undeclared
+        self._closed = False
         self.pub_cmd = TypedPublisher(
             session,
             keys.cmd_joints(rid),
@@ -211,15 +213,17 @@ class RobotRunner:
                 )
             self._wake.set()
             self._last_target = action
-            self.pub_cmd.put(
-                JointCommand(
-                    stamp_ns=js.stamp_ns,  # answers this tick: same clock as the robot
-                    position=[float(v) for v in action],
-                    source=CommandSource.POLICY,
-                    sender=self.sender,
-                    tick=js.tick,
-                )
+            cmd = JointCommand(
+                stamp_ns=js.stamp_ns,  # answers this tick: same clock as the robot
+                position=[float(v) for v in action],
+                source=CommandSource.POLICY,
+                sender=self.sender,
+                tick=js.tick,
             )
+            with self._pub_lock:
+                if self._closed:
+                    return
+                self.pub_cmd.put(cmd)
             self.commands_sent += 1
 
     # ------------------------------------------------------------------ status
@@ -246,7 +250,11 @@ class RobotRunner:
         )
 
     def publish_status(self) -> None:
-        self.pub_status.put(self.status())
+        """A no-op once stopped: the server's status loop may still hold this runner after
+        a START replaced it."""
+        with self._pub_lock:
+            if not self._closed:
+                self.pub_status.put(self.status())
 
     def stop(self) -> None:
         if self.state == PolicyState.RUNNING:
@@ -255,8 +263,12 @@ class RobotRunner:
         self._wake.set()
         for t in self.threads:
             t.join(timeout=5)
-        for sub in self.subs:
-            sub.close()
-        self.publish_status()
-        self.pub_cmd.close()
-        self.pub_status.close()
+        with self._pub_lock:
+            if self._closed:
+                return
+            self._closed = True
+            for sub in self.subs:
+                sub.close()
+            self.pub_status.put(self.status())
+            self.pub_cmd.close()
+            self.pub_status.close()
