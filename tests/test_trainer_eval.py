@@ -83,12 +83,17 @@ def test_eval_compare_and_table(checkpoint, tmp_path):  # noqa: F811
     assert proc.returncode == 0, proc.stderr
     text = md.read_text()
     assert text.count("| FTACT (tiny) | trained | 2 |") == 2
+    assert "![Table I](results_table.png)" in text
+    assert (tmp_path / "results_table.png").stat().st_size > 5000  # a drawn chart
     assert result["training"]["variant"] == "ftact" and result["training"]["step"] > 0
     policies = text.split("## Policies")[1]  # one row per checkpoint: data, steps, time
     assert (
         policies.count("| FTACT (tiny) |") == 1 and f"| {result['training']['step']} |" in policies
     )
-    assert "python -m trainer eval --checkpoint" in text and "--seed 5 --workers 2`" in text
+    assert (
+        "python -m trainer eval --checkpoint" in text
+        and "--seed 5 --workers 2`: seeds 5..6" in text
+    )
 
 
 def _eval_args(ckpt, out, *extra: str) -> list[str]:
@@ -239,7 +244,7 @@ def test_results_pair_ftact_with_act_on_the_same_seeds():
         _ev("ftact", "untrained", [7, 8, 9, 10], [True] * 4),  # other seeds: not paired
     ]
     assert [(a["split"], b["split"]) for a, b in paired(evals)] == [("trained", "trained")]
-    text = results_markdown(evals, [], None, "## Why\n\nBecause.")
+    text = results_markdown(evals, None, "## Why\n\nBecause.")
     assert "## FTACT against ACT on the same seeds" in text and "## Why" in text
     assert "| total | 75% | 25% | +50 pts | 2 | 0 | 0.500 |" in text
     policies = text.split("## Policies")[1].split("##")[0]

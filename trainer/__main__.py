@@ -109,7 +109,7 @@ def _eval_one(
     kept = sum(s in done for s in range(seed, seed + trials))
     if kept:
         typer.echo(f"{checkpoint.parent.parent.parent.name} {split}: {kept} of {trials} trials "
-                   "kept from the interrupted run")  # fmt: skip
+                   "kept from an earlier run")  # fmt: skip
 
     def finished(trial: dict) -> None:
         journal.add(trial)
@@ -259,15 +259,14 @@ def table_cmd(
         png = out.parent / "results_ft.png"
         plot_episode(ft_episode, png)
         figure = png.name
-    commands = [
-        f"python -m trainer eval --checkpoint {r['checkpoint']} --split {r['split']} "
-        f"--trials {r['summary']['trials']} --seed {r['seed']}"
-        + (f" --workers {r['workers']}" if r.get("workers", 1) > 1 else "")
-        for r in results
-    ]
     out.parent.mkdir(parents=True, exist_ok=True)
+    chart = None
+    if results:
+        from trainer.figure import plot_table
+
+        chart = plot_table(results, out.parent / "results_table.png").name
     text = discussion.read_text() if discussion is not None else None
-    out.write_text(results_markdown(results, commands, figure, text))
+    out.write_text(results_markdown(results, figure, text, chart))
     typer.echo(f"{out}: {len(results)} evaluations")
 
 

@@ -117,11 +117,24 @@ def compare(a: dict, b: dict) -> str:
     return "\n".join(lines)
 
 
-def _provenance(ev: dict) -> str:
+def shown(path: str) -> str:
+    """A path as people should read it: relative when under the current folder (the
+    repository), so RESULTS.md does not carry one machine's layout."""
+    p = Path(path)
+    try:
+        return str(p.relative_to(Path.cwd()))
+    except ValueError:
+        return str(p)
+
+
+def eval_command(ev: dict) -> str:
+    """The command that reproduces an evaluation, and what it covered."""
     last = ev["seed"] + ev["summary"]["trials"] - 1
+    workers = f" --workers {ev['workers']}" if ev.get("workers", 1) > 1 else ""
     return (
-        f"- checkpoint `{ev['checkpoint']}`, {ev['split']} seeds {ev['seed']}..{last}, "
-        f"limit {ev['max_sim_s']:.0f} s sim time"
+        f"`python -m trainer eval --checkpoint {shown(ev['checkpoint'])} --split {ev['split']} "
+        f"--trials {ev['summary']['trials']} --seed {ev['seed']}{workers}`: seeds "
+        f"{ev['seed']}..{last}, limit {ev['max_sim_s']:.0f} s of sim time"
     )
 
 
@@ -138,12 +151,13 @@ def training_table(evals: list[dict]) -> str:
         seen.add(ev["checkpoint"])
         rec = record_of(ev)
         if not rec:
-            lines.append(f"| {policy_name(ev)} | `{ev['checkpoint']}` | - | - | - | - | - |")
+            lines.append(f"| {policy_name(ev)} | `{shown(ev['checkpoint'])}` | - | - | - | - | - |")
             continue
         seconds = rec.get("train_s") or rec.get("wall_s")
         device = rec.get("device", "-") + (" (bf16 autocast)" if rec.get("amp") else "")
         lines.append(
-            f"| {policy_name(ev)} | `{ev['checkpoint']}` | `{rec.get('dataset', '-')}` "
+            f"| {policy_name(ev)} | `{shown(ev['checkpoint'])}` "
+            f"| `{shown(rec.get('dataset', '-'))}` "
             f"({rec.get('layout', '-')}, {'x'.join(map(str, rec.get('image_size', [])))}) | "
             f"{rec.get('episodes', '-')} / {rec.get('frames', '-')} | {rec.get('step', '-')} | "
             f"{f'{seconds / 3600:.1f} h' if seconds else '-'} | {device} |"
@@ -152,7 +166,10 @@ def training_table(evals: list[dict]) -> str:
 
 
 def results_markdown(
-    evals: list[dict], commands: list[str], figure: str | None, discussion: str | None = None
+    evals: list[dict],
+    figure: str | None,
+    discussion: str | None = None,
+    chart: str | None = None,
 ) -> str:
     parts = [
         "# Results: the simulated Table I",
@@ -161,6 +178,7 @@ def results_markdown(
         "",
         table(evals) if evals else "No evaluations stored yet.",
         "",
+        *([f"![Table I]({chart})", ""] if chart else []),
         *[details(ev) for ev in evals],
     ]
     pairs = paired(evals)
@@ -176,8 +194,7 @@ def results_markdown(
         "",
         "## How these were produced",
         "",
-        *[f"- `{c}`" for c in commands],
-        *[_provenance(ev) for ev in evals],
+        *[f"- {eval_command(ev)}" for ev in evals],
     ]
     if figure:
         parts += ["", "## Wrist force/torque of a successful episode", "", f"![F/T]({figure})"]
