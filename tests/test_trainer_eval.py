@@ -114,6 +114,15 @@ def test_a_policy_that_stops_itself_fails_its_trial(checkpoint, tmp_path):  # no
     assert trial["sim_s"] < 5 and not trial["success"]  # not 40 s of robot waiting
 
 
+def _stack_after_first_trial(proc: subprocess.Popen, journal) -> list[psutil.Process]:
+    """Wait until the evaluation has journalled a judged trial; its stack's processes."""
+    deadline = time.monotonic() + 240
+    while not (journal.is_file() and len(journal.read_text().splitlines()) >= 2):
+        assert time.monotonic() < deadline and proc.poll() is None, proc.stdout.read()
+        time.sleep(0.2)
+    return psutil.Process(proc.pid).children(recursive=True)
+
+
 def test_sigterm_stops_the_eval_and_its_stack_and_resume_keeps_its_trials(checkpoint, tmp_path):  # noqa: F811, E501
     out = tmp_path / "evals" / "cut.json"
     journal = journal_path(out)
@@ -122,11 +131,7 @@ def test_sigterm_stops_the_eval_and_its_stack_and_resume_keeps_its_trials(checkp
         [*args, "--trials", "50"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
-    deadline = time.monotonic() + 240
-    while not (journal.is_file() and len(journal.read_text().splitlines()) >= 2):
-        assert time.monotonic() < deadline and proc.poll() is None, proc.stdout.read()
-        time.sleep(0.2)
-    children = psutil.Process(proc.pid).children(recursive=True)
+    children = _stack_after_first_trial(proc, journal)
     assert len(children) >= 4  # router, two sim robots, policy server
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(60) == 130
@@ -163,12 +168,8 @@ def test_a_stack_part_that_dies_ends_the_eval_promptly_and_keeps_its_trials(chec
     args = _eval_args(checkpoint, out, "--max-sim-s", "2", "--workers", "2", "--trials", "50")
     proc = subprocess.Popen(
         args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )  # noqa: E501
-    deadline = time.monotonic() + 240
-    while not (journal.is_file() and len(journal.read_text().splitlines()) >= 2):
-        assert time.monotonic() < deadline and proc.poll() is None, proc.stdout.read()
-        time.sleep(0.2)
-    children = psutil.Process(proc.pid).children(recursive=True)
+    )
+    children = _stack_after_first_trial(proc, journal)
     (server,) = [c for c in children if "services.policy_server" in c.cmdline()]
     server.kill()
     killed = time.monotonic()
