@@ -141,7 +141,8 @@ def eval_command(ev: dict) -> str:
 def training_table(evals: list[dict]) -> str:
     """One row per distinct checkpoint: the data, preset, steps and time that made it."""
     lines = [
-        "| policy | checkpoint | dataset | episodes / frames | steps | training time | device |",
+        "| policy | checkpoint | dataset | episodes / frames | steps "
+        "| training / wall time | device |",
         "|---|---|---|---|---|---|---|",
     ]
     seen = set()
@@ -153,16 +154,26 @@ def training_table(evals: list[dict]) -> str:
         if not rec:
             lines.append(f"| {policy_name(ev)} | `{shown(ev['checkpoint'])}` | - | - | - | - | - |")
             continue
-        seconds = rec.get("train_s") or rec.get("wall_s")
+        train_s, wall_s = rec.get("train_s"), rec.get("wall_s")
+        times = " / ".join(f"{s / 3600:.1f} h" for s in (train_s, wall_s) if s) or "-"
+        if wall_s and rec.get("invocations", 1) > 1:
+            times += f" ({rec['invocations']} runs)"
         device = rec.get("device", "-") + (" (bf16 autocast)" if rec.get("amp") else "")
         lines.append(
             f"| {policy_name(ev)} | `{shown(ev['checkpoint'])}` "
             f"| `{shown(rec.get('dataset', '-'))}` "
             f"({rec.get('layout', '-')}, {'x'.join(map(str, rec.get('image_size', [])))}) | "
             f"{rec.get('episodes', '-')} / {rec.get('frames', '-')} | {rec.get('step', '-')} | "
-            f"{f'{seconds / 3600:.1f} h' if seconds else '-'} | {device} |"
+            f"{times} | {device} |"
         )
     return "\n".join(lines)
+
+
+TIMES_NOTE = (
+    "Training time is lerobot's per-step timers summed (update and data wait); "
+    "wall time is every `trainer train` invocation's wall clock summed, start-up included "
+    "(a run resumed after an interruption has several)."
+)
 
 
 def results_markdown(
@@ -189,7 +200,7 @@ def results_markdown(
     if discussion:
         parts += ["", discussion.strip()]
     if evals:
-        parts += ["", "## Policies", "", training_table(evals)]
+        parts += ["", "## Policies", "", training_table(evals), "", TIMES_NOTE]
     parts += [
         "",
         "## How these were produced",
