@@ -47,6 +47,15 @@ def spawn(*args: str, ready: str | None = None, timeout: float = 30.0) -> subpro
     return proc
 
 
+def queued(sub) -> list:
+    """What a queue subscriber holds now. Never waits for a stream to go quiet: a robot's
+    streams (joints, truth, a holding teleop bridge) do not."""
+    out = []
+    while (got := sub.recv(timeout=0)) is not None:
+        out.append(got[0])
+    return out
+
+
 def stop(proc: subprocess.Popen[str], timeout: float = 10.0) -> int | None:
     if proc.poll() is None:
         proc.terminate()

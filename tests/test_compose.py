@@ -32,7 +32,7 @@ from services.fabric import (
     open_session,
     query,
 )
-from tests.conftest import ROOT, free_port
+from tests.conftest import ROOT, free_port, queued
 from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
 
 COMPOSE = ROOT / "deploy" / "docker-compose.yml"
@@ -228,14 +228,15 @@ def test_compose_services_recover_on_the_secured_router(secured_stack):
                 break
             time.sleep(0.5)
         assert doc["state"] == "resolved_by_operator", doc
-        cmds = []
-        while (got := seen.recv(timeout=0.05)) is not None:
-            cmds.append(got[0])
+        time.sleep(1.5)  # the bridge sees the release in the robot's status (on change)
+        cmds = queued(seen)
+        time.sleep(0.5)
+        assert not queued(seen)  # the robot was taken back: nobody streams to it any more
         assert any(c.source == s.CommandSource.POLICY for c in cmds)  # the allowed path works
         assert any(c.source == s.CommandSource.TELEOP for c in cmds)  # and the handover
         assert not any(c.position[0] == MARK for c in cmds)  # the forged ones never arrived
         st = status.recv(timeout=3)
-        assert st is not None and st[0].owner != "intruder"
+        assert st is not None and st[0].owner is None  # released: not the intruder, not teleop
         assert list((data / "episodes").glob("*.mcap"))  # the recorder, via the router
     finally:
         observer.close()

@@ -14,7 +14,7 @@ from services.fabric import TypedSubscriber, query
 from services.policy_server.chunks import ActionSchedule, check_chunk
 from sim_robot.model.robot import HOME
 from tests import synthetic_episode as syn
-from tests.conftest import spawn, stop
+from tests.conftest import queued, spawn, stop
 from tests.test_trainer import _train
 
 RID = "ghost-01"
@@ -86,13 +86,6 @@ def stack(router):
     stop(robot)
 
 
-def _all(sub) -> list:
-    out = []
-    while (got := sub.recv(timeout=0.05)) is not None:
-        out.append(got[0])
-    return out
-
-
 def _run(session, **kw) -> s.PolicyRunReply:
     req = s.PolicyRunRequest(robot_id=RID, **kw)
     return query(session, keys.policy_run(RID), req, s.PolicyRunReply, timeout=20.0)
@@ -115,8 +108,8 @@ def test_a_checkpoint_answers_every_lockstep_tick(session, stack, checkpoint):
     time.sleep(6.0)
     assert _run(session, action="stop").state == s.PolicyState.STOPPED
     time.sleep(0.5)
-    ticks = {m.tick for m in _all(joints)}
-    answered = _all(cmds)
+    ticks = {m.tick for m in queued(joints)}
+    answered = queued(cmds)
     assert len(answered) > 50
     assert all(c.sender == keys.policy_client_id(RID) and c.source == "policy" for c in answered)
     assert all(c.tick in ticks for c in answered)

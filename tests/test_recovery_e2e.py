@@ -15,7 +15,7 @@ from deploy.demo import wait_http
 from schemas import keys
 from services.fabric import TypedSubscriber
 from sim_robot.judge import StageJudge
-from tests.conftest import free_port, spawn, stop
+from tests.conftest import free_port, queued, spawn, stop
 from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
 
 RID = "ghost-01"
@@ -129,8 +129,8 @@ def test_tiny_policy_fails_a_stage_and_the_operator_finishes(stack, session):
         assert k in kinds, kinds
     time.sleep(3.0)  # the judge wants the bottle standing for 2 s
     judge = StageJudge()
-    while (got := truth.recv(timeout=0.2)) is not None:
-        result = judge.update(got[0])
+    for msg in queued(truth):
+        result = judge.update(msg)
     assert result.success, result.as_dict()  # the bottle stands where the operator put it
 
 

@@ -231,6 +231,10 @@ class RecoveryRun:
             return "failed", "no operator finished the handover in time"
         finally:
             responses.close()
+            if sup.robot_alive(self.rid):
+                # Handed over, so taken back: the robot holds with no owner, and a teleop
+                # bridge that never claims (compose) stops streaming to it.
+                self._release(keys.teleop_client_id(self.rid))
 
     def _stop_policy(self) -> None:
         req = PolicyRunRequest(action=PolicyAction.STOP, robot_id=self.rid)
@@ -253,9 +257,11 @@ class RecoveryRun:
         except QueryError:
             log.warning("could not give %s to teleop (robot gone?)", self.rid)
 
-    def _release(self) -> None:
-        req = ControlRequest(action=ControlAction.RELEASE, client_id=self.policy_id)
+    def _release(self, client_id: str | None = None) -> None:
+        """Release the robot if client_id (the policy by default) still owns it."""
+        client_id = client_id or self.policy_id
+        req = ControlRequest(action=ControlAction.RELEASE, client_id=client_id)
         try:
             query(self.sup.z, keys.control(self.rid), req, ControlReply, timeout=2.0)
         except QueryError:
-            log.warning("could not release %s on %s", self.policy_id, self.rid)
+            log.warning("could not release %s on %s", client_id, self.rid)
