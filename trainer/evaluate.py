@@ -220,7 +220,7 @@ def run_trials(
     req: EvalRequest,
     progress=None,
     done: dict[int, dict] | None = None,
-    missing: Callable[[], list[str]] | None = None,
+    missing: Callable[[], str | None] | None = None,
 ):
     """Seeds seed..seed+trials-1 shared out to the robots, less those already done (a
     resumed evaluation); results in seed order. The first trial error, or a stack part
@@ -264,9 +264,9 @@ def run_trials(
             alive[0].join(0.5)
             if errors:
                 raise errors[0]
-            gone = missing() if missing else []
+            gone = missing() if missing else None
             if gone:
-                raise RuntimeError(f"{', '.join(gone)} went away")
+                raise RuntimeError(f"{gone} went away")
         if errors:
             raise errors[0]
     finally:  # Ctrl-C or SIGTERM included: stop the other robots' trials
@@ -326,9 +326,9 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
             if not watcher.wait_for(kind, ident, timeout=120):
                 raise RuntimeError(f"{kind} {ident} did not come up (logs in {log_dir})")
 
-        def missing() -> list[str]:
+        def missing() -> str | None:
             gone = [f"{k} {i}" for k, i in expected if not watcher.is_alive(k, i)]
-            return [f"{', '.join(gone)} (logs in {log_dir})"] if gone else []
+            return f"{', '.join(gone)} (logs in {log_dir})" if gone else None
 
         trials = run_trials(z, req, progress, done, missing)
     finally:

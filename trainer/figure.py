@@ -39,12 +39,13 @@ def plot_table(evals: list[dict], out: Path) -> Path:
             lo = rate - [100 * st["ci95"][0] for st in stats]
             hi = [100 * st["ci95"][1] for st in stats] - rate
             name = policy_name(ev)
+            variant = name.split(" ")[0]
             x = np.arange(len(columns)) + (i - (len(group) - 1) / 2) * width
             ax.bar(x, rate, width, yerr=[lo, hi], capsize=3, label=f"{name}, n={s['trials']}",
-                   color=COLOURS.get(name.split(" ")[0], "#777777"), alpha=0.9)  # fmt: skip
-            paper = PAPER.get((name.split(" ")[0], split))
+                   color=COLOURS.get(variant, "#777777"), alpha=0.9)  # fmt: skip
+            paper = PAPER.get((variant, split))
             if paper:
-                ax.plot(x, paper, "_", ms=14, mew=2.5, color=COLOURS[name.split(" ")[0]],
+                ax.plot(x, paper, "_", ms=14, mew=2.5, color=COLOURS[variant],
                         label="paper (5 real trials)" if i == 0 else None)  # fmt: skip
         ax.set_xticks(np.arange(len(columns)), [c.capitalize() for c in columns])
         ax.set_title(f"{split} bottles")
