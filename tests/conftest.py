@@ -17,6 +17,13 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 
+def output_after_stop(proc: subprocess.Popen[str]) -> str:
+    """A subprocess's output for a failure message. Stopped first: reading the pipe of a
+    live process blocks until it exits, which would turn the failure into a hang."""
+    stop(proc, timeout=60)
+    return proc.stdout.read() if proc.stdout else ""
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

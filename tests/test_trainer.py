@@ -13,7 +13,7 @@ import pytest
 
 from recorder.convert import ConvertOptions, convert
 from tests import synthetic_episode as syn
-from tests.conftest import ROOT
+from tests.conftest import ROOT, output_after_stop
 from trainer.train import StepClock, use_amp
 
 
@@ -93,7 +93,7 @@ def test_sigterm_stops_lerobot_train_too(ftact_dataset, tmp_path):
     )  # fmt: skip
     deadline = time.monotonic() + 240
     while not (out / "loss.csv").is_file():  # lerobot is training
-        assert time.monotonic() < deadline and proc.poll() is None, proc.stdout.read()[-2000:]
+        assert time.monotonic() < deadline and proc.poll() is None, output_after_stop(proc)[-2000:]
         time.sleep(0.5)
     children = psutil.Process(proc.pid).children(recursive=True)
     assert any("lerobot_train" in " ".join(c.cmdline()) for c in children)

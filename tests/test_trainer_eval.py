@@ -12,7 +12,7 @@ import time
 import psutil
 import pytest
 
-from tests.conftest import ROOT
+from tests.conftest import ROOT, output_after_stop
 from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
 from trainer.evaluate import summarize
 from trainer.journal import JournalError, TrialJournal, journal_path
@@ -118,7 +118,7 @@ def _stack_after_first_trial(proc: subprocess.Popen, journal) -> list[psutil.Pro
     """Wait until the evaluation has journalled a judged trial; its stack's processes."""
     deadline = time.monotonic() + 240
     while not (journal.is_file() and len(journal.read_text().splitlines()) >= 2):
-        assert time.monotonic() < deadline and proc.poll() is None, proc.stdout.read()
+        assert time.monotonic() < deadline and proc.poll() is None, output_after_stop(proc)
         time.sleep(0.2)
     return psutil.Process(proc.pid).children(recursive=True)
 

@@ -266,7 +266,7 @@ def table_cmd(
 
         chart = plot_table(results, out.parent / "results_table.png").name
     text = discussion.read_text() if discussion is not None else None
-    out.write_text(results_markdown(results, figure, text, chart))
+    out.write_text(results_markdown(results, figure=figure, discussion=text, chart=chart))
     typer.echo(f"{out}: {len(results)} evaluations")
 
 
