@@ -203,7 +203,7 @@ def run_demo(opts: DemoOptions, console: Console) -> int:
     try:
         launcher.start(ready_timeout_s=180)
         wait_http(base, 30)
-        _wait_robot(base, "ghost-01", 30)
+        wait_robot(base, "ghost-01", 30)
         r = httpx.post(
             f"{base}/v1/recoveries",
             json={"robot_id": "ghost-01", "case": "fallen_bottle", "checkpoint": str(ckpt)},
@@ -294,7 +294,7 @@ def wait_http(base: str, timeout_s: float) -> None:
     raise TimeoutError(f"supervisor not ready at {base}")
 
 
-def _wait_robot(base: str, rid: str, timeout_s: float) -> None:
+def wait_robot(base: str, rid: str, timeout_s: float) -> None:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         robots = httpx.get(f"{base}/v1/robots", timeout=2).json()

@@ -15,6 +15,7 @@ from services.fabric.cli import (
     ListenOpt,
     ModeOpt,
     RobotIdOpt,
+    raise_interrupt,
     setup_logging,
     zenoh_overrides,
 )
@@ -128,6 +129,13 @@ def collect(
         str | None,
         typer.Option(help="Failed demonstrations on purpose: miss, drop or shallow."),
     ] = None,
+    variation: Annotated[
+        str,
+        typer.Option(
+            help="store: table height/edge, bottle fill/friction and camera calibration vary "
+            "per scenario (sim_robot/variation.py); none: the nominal scenes of earlier data."
+        ),
+    ] = "store",
 ) -> None:
     """Run N scripted episodes against the simulated robot with the recorder on."""
     from recorder.collect import collect as do_collect
@@ -135,11 +143,27 @@ def collect(
 
     if split not in ("trained", "untrained"):
         raise typer.BadParameter("--split must be trained or untrained")
+    if variation not in ("store", "none"):
+        raise typer.BadParameter("--variation must be store or none")
     setup_logging("warning")
+    signal.signal(signal.SIGTERM, raise_interrupt)  # a kill stops the stack it started too
     try:
-        results = do_collect(episodes, split, out, seed, clock, cameras, connect, mistake=mistake)
+        results = do_collect(
+            episodes,
+            split,
+            out,
+            seed,
+            clock,
+            cameras,
+            connect,
+            mistake=mistake,
+            variation=variation,
+        )
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
+    except KeyboardInterrupt:
+        typer.echo(f"recorder collect: interrupted; the finished episodes are in {out}")
+        raise typer.Exit(130) from None
     print_summary(results)
 
 

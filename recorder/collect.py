@@ -61,8 +61,8 @@ def collect(
     cameras: bool = True,
     connect: str | None = None,
     robot_id: str = "ghost-01",
-    operator_seed: int = 0,
     mistake: str | None = None,
+    variation: str = "store",
 ) -> list[EpisodeResult]:
     from services.teleop.scripted import MISTAKES, ScriptedOperator, Style
     from services.teleop.settings import TeleopSettings
@@ -93,6 +93,8 @@ def collect(
                 split,
                 "--scenario",
                 str(seed),
+                "--variation",
+                variation,
             ]
             if not cameras:
                 sim.append("--no-cameras")
@@ -130,7 +132,6 @@ def collect(
             TeleopSettings(
                 robot_id=robot_id,
                 zenoh=ZenohSettings(connect=[endpoint]),
-                seed=operator_seed,
                 operator="scripted",
             ),
             z,
@@ -150,7 +151,7 @@ def collect(
                 reply = query(
                     z,
                     keys.sim_reset(robot_id),
-                    s.SimResetRequest(seed=seed + i, split=split),
+                    s.SimResetRequest(seed=seed + i, split=split, variation=variation),
                     s.SimResetReply,
                     timeout=60,
                 )
@@ -158,6 +159,7 @@ def collect(
                     raise RuntimeError(f"sim reset failed: {reply.reason}")
                 time.sleep(0.3)
                 try:
+                    op.reseed(seed + i)  # the operator's style belongs to the scenario
                     style = Style.draw(op.rng)
                     if mistake is not None:
                         style = dataclasses.replace(style, mistake=mistake)

@@ -330,11 +330,22 @@ class Converter:
             "source_kind": m.get("source"),
             "scenario_seed": _int(m.get("scenario_seed")),
             "scenario_split": m.get("scenario_split"),
+            "scenario_variation": m.get("scenario_variation"),
+            "scene": {k.removeprefix("scene_"): _json(v) for k, v in m.items() if k[:6] == "scene_"}
+            or None,
             "bottle_kinds": json.loads(kinds) if kinds else None,
             "outcome": m.get("outcome"),
             "task": ep.task,
             "stages": labels.summary(),
         }
+
+
+def _json(text: str):
+    """A metadata value back to what was recorded (strings were stored as they are)."""
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
 
 
 def _decode(data: bytes, size: tuple[int, int]) -> np.ndarray:

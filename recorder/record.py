@@ -86,6 +86,7 @@ class Recorder:
         self.files: list[Path] = []
         self.failed: str | None = None
         self.kinds: list[str] | None = None
+        self.scene: s.SceneTruth | None = None  # the sim's store variation, from truth
         self.z = open_session(settings.zenoh)
         self.subs = [self.z.declare_subscriber(p, self._on_sample) for p in key_patterns(self.rid)]
         self.token = declare_alive(self.z, "recorder", self.rid)
@@ -152,6 +153,8 @@ class Recorder:
             meta["outcome"] = outcome
         if self.kinds is not None:
             meta.setdefault("bottle_kinds", self.kinds)
+        if self.scene is not None:
+            meta.update({f"scene_{k}": v for k, v in self.scene.model_dump().items()})
         try:
             ep.writer.metadata("episode", meta)
             ep.writer.finish()
@@ -212,6 +215,7 @@ class Recorder:
         self.latest[key] = item
         if isinstance(msg, s.SimTruth):
             self.kinds = [o.kind for o in msg.objects]
+            self.scene = msg.scene
         self._episode_control(msg)
         if self.episode is not None:
             try:
@@ -225,13 +229,17 @@ class Recorder:
     def _episode_control(self, msg: s.Message) -> None:
         if isinstance(msg, s.TeleopSession):
             if msg.event == s.TeleopEvent.START:
+                # A session that starts inside a recovery is the operator's intervention:
+                # only what the operator did, marked so (HG-DAgger style data)
+                during = self.episode.meta.get("recovery_id") if self.episode else None
                 self.open_episode(
                     msg.session_id,
                     {
                         "session_id": msg.session_id,
                         "operator": msg.operator,
                         "task": msg.task,
-                        "source": "teleop",
+                        "source": "intervention" if during else "teleop",
+                        **({"recovery_id": during} if during else {}),
                         **{f"{k}": v for k, v in msg.metadata.items()},
                     },
                 )

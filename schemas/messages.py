@@ -112,6 +112,7 @@ class HandoverStatus(StrEnum):
     ACCEPTED = "accepted"
     DECLINED = "declined"
     FINISHED = "finished"
+    HANDBACK = "handback"  # "finish this for me": the policy resumes from `stage`
 
 
 class PolicyState(StrEnum):
@@ -140,6 +141,7 @@ class RecoveryEventKind(StrEnum):
     STAGE_FAILED = "stage_failed"
     ESCALATED = "escalated"
     HANDOVER_ACCEPTED = "handover_accepted"
+    HANDED_BACK = "handed_back"
     FINISHED = "finished"
 
 
@@ -250,6 +252,7 @@ class RobotStatus(Stamped):
     tick: NonNegativeInt = 0
     scenario_seed: int | None = None
     scenario_split: Literal["trained", "untrained"] | None = None
+    scenario_variation: Variation | None = None
     # realtime: p99 lateness of the 50 Hz joint publication since the last 1 Hz status
     loop_late_p99_ms: Annotated[float, Field(ge=0)] | None = None
 
@@ -270,6 +273,25 @@ class Contact(BaseModel):
     normal_force: float
 
 
+Variation = Literal["store", "none"]
+Vec6 = Annotated[list[float], Field(min_length=6, max_length=6)]
+
+
+class SceneTruth(BaseModel):
+    """The scene as it really is (store variation), which the robot can only estimate."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    variation: Variation = "none"
+    table_z: float  # m, table top
+    table_edge_x: float  # m, its front edge
+    target_fill: Unit  # the lying bottle, 0..1
+    target_mass_kg: Annotated[float, Field(gt=0)]
+    friction_table: Annotated[float, Field(gt=0)]  # x the nominal bottle-table friction
+    friction_finger: Annotated[float, Field(gt=0)]  # x the nominal bottle-finger friction
+    gripper_cam_error: Vec6  # dx dy dz (m), rx ry rz (rad) of the gripper camera
+    head_cam_error: Vec6  # dx dy dz (m), dyaw dpitch droll (rad) of the head cameras
+
+
 class SimTruth(Stamped):
     """robot/{rid}/sim/truth, 10 Hz: for evaluation only, never for policy or detectors."""
 
@@ -280,6 +302,7 @@ class SimTruth(Stamped):
     contacts: list[Contact] = Field(default_factory=list)
     gripper_position: Vec3 | None = None
     tick: NonNegativeInt | None = None
+    scene: SceneTruth | None = None
 
 
 # ---------------------------------------------------------------- teleop
@@ -346,6 +369,7 @@ class HandoverResponse(Stamped):
     operator: Name
     status: HandoverStatus
     outcome: Outcome | None = None
+    stage: Stage | None = None  # handback: the stage the policy takes over at
 
 
 class PolicyStatus(Stamped):
@@ -406,6 +430,7 @@ class SimResetRequest(Stamped):
     seed: Annotated[int, Field(ge=0, lt=2**32)]
     split: Literal["trained", "untrained"] = "trained"
     kinds: Annotated[list[Name], Field(max_length=4)] | None = None
+    variation: Variation = "store"  # store variation on top of the seed's scene, or none
 
 
 class SimResetReply(Stamped):

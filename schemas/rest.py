@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -15,6 +15,9 @@ class RecoveryCreate(BaseModel):
     robot_id: RobotId
     case: Annotated[str, Field(min_length=1, max_length=64)]
     checkpoint: Annotated[str, Field(min_length=1, max_length=1024)] | None = None
+    # "finish this for me": an operator holding the bottle asks the policy to go on from
+    # press or place; the detectors start there, the stages before count as the operator's
+    from_stage: Literal["pick", "press", "place"] = "pick"
 
 
 class StageRecord(BaseModel):
@@ -35,6 +38,8 @@ class Recovery(BaseModel):
     reason: str | None = None
     stages: dict[str, StageRecord] = Field(default_factory=dict)
     escalation: dict[str, Any] | None = None
+    from_stage: str = "pick"
+    handbacks: list[dict[str, Any]] = Field(default_factory=list)
     events: list[dict[str, Any]] = Field(default_factory=list)
 
 

@@ -28,6 +28,9 @@ def main(
     ] = None,
     scenario: Annotated[int | None, typer.Option(help="Scenario seed loaded at start.")] = None,
     split: Annotated[str | None, typer.Option(help="trained or untrained.")] = None,
+    variation: Annotated[
+        str | None, typer.Option(help="store (table, bottle, camera variation) or none.")
+    ] = None,
     cameras: Annotated[
         bool | None, typer.Option("--cameras/--no-cameras", help="Render and publish cameras.")
     ] = None,
@@ -47,6 +50,7 @@ def main(
         clock=clock,
         scenario_seed=scenario,
         split=split,
+        variation=variation,
         cameras=cameras,
         log_level=log_level,
         **zenoh_overrides(connect, listen, mode),

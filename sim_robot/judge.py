@@ -65,8 +65,11 @@ class JudgeResult:
 
 
 class StageJudge:
-    def __init__(self, target: str = "bottle_0"):
+    def __init__(self, target: str = "bottle_0", start: Stage = Stage.PICK):
+        """`start` later than Pick: judge only the rest (a handback mid-task); the stages
+        before it count as done at the first truth sample."""
         self.target = target
+        self.start = start
         self.result = JudgeResult()
         self._t0: int | None = None
         self._touched_table_while_held = False
@@ -81,6 +84,8 @@ class StageJudge:
         r = self.result
         if self._t0 is None:
             self._t0 = truth.stamp_ns
+            for st in list(Stage)[: list(Stage).index(self.start)]:
+                self.result.stages[st.value] = 0.0
         t = (truth.stamp_ns - self._t0) / 1e9
         r.last_t = t
         if r.failure or r.success:
@@ -94,7 +99,8 @@ class StageJudge:
             if name != self.target and o.tilt_deg > KNOCKED_TILT:
                 r.failure = f"{name} knocked over ({o.tilt_deg:.0f} deg)"
                 return r
-        if target.position[2] < TABLE_Z - 0.3:
+        table_z = truth.scene.table_z if truth.scene is not None else TABLE_Z
+        if target.position[2] < table_z - 0.3:
             r.failure = f"{self.target} fell off the table"
             return r
 
@@ -118,7 +124,7 @@ class StageJudge:
             r.first_hold_s = t
 
         if stages["pick"] is None:
-            if held and not on_table and _bottom_above_table(target) > LIFT_M:
+            if held and not on_table and _bottom_above_table(target, table_z) > LIFT_M:
                 stages["pick"] = t
             return r
         if stages["press"] is None:
@@ -143,10 +149,10 @@ class StageJudge:
         return r
 
 
-def _bottom_above_table(o) -> float:
+def _bottom_above_table(o, table_z: float) -> float:
     kind = KINDS[o.kind]
     tilt = np.radians(min(o.tilt_deg, 180 - o.tilt_deg))
-    return o.position[2] - (kind.height / 2 * np.cos(tilt) + kind.radius * np.sin(tilt)) - TABLE_Z
+    return o.position[2] - (kind.height / 2 * np.cos(tilt) + kind.radius * np.sin(tilt)) - table_z
 
 
 def _top_z(o) -> float:

@@ -79,7 +79,11 @@ class RobotNode:
         self.s = settings
         self.rid = settings.robot_id
         self.lockstep = settings.clock == ClockMode.LOCKSTEP
-        self.sim = GhostSim(generate(settings.scenario_seed, settings.split))
+        self.sim = GhostSim(
+            generate(settings.scenario_seed, settings.split, variation=settings.variation),
+            interpolate=settings.target_interpolation,
+            ft_cutoff_hz=settings.ft_cutoff_hz or None,
+        )
         self.gate = CommandGate(settings.max_jump_rad, settings.max_jump_m)
         self.stop_event = threading.Event()
         self._lock = threading.Lock()
@@ -209,7 +213,7 @@ class RobotNode:
             pending, self._reset_requests = self._reset_requests, []
         for req, done, result in pending:
             try:
-                scenario = generate(req.seed, req.split, req.kinds)
+                scenario = generate(req.seed, req.split, req.kinds, req.variation)
                 self.sim.load(scenario)
                 for cam in self.cameras.values():
                     cam.load(self.sim.xml)
@@ -224,7 +228,9 @@ class RobotNode:
                 self.t0 = time.monotonic()
                 self.epoch_ns = time.time_ns()
                 result.append(SimResetReply(ok=True, seed=req.seed, scenario=scenario.summary()))
-                log.info("scenario %d (%s) loaded", req.seed, req.split)
+                log.info(
+                    "scenario %d (%s, variation %s) loaded", req.seed, req.split, req.variation
+                )
             except Exception as err:  # bad kinds etc.: reply, keep serving
                 result.append(SimResetReply(ok=False, seed=req.seed, reason=str(err)))
             done.set()
@@ -318,6 +324,7 @@ class RobotNode:
                 tick=self.tick,
                 scenario_seed=self.sim.scenario.seed,
                 scenario_split=self.sim.scenario.split,
+                scenario_variation=self.sim.scenario.variation.mode,
                 loop_late_p99_ms=self._late_p99_ms,
             )
 

@@ -1,21 +1,28 @@
 """GhostSim: the MuJoCo world of one scenario, stepped by joint targets.
 
 No networking here: the robot process (node.py) owns rates and Zenoh; this module
-owns physics, the wrist sensor model and ground truth. Physics only: grasping,
-pressing and pivoting come from contacts and friction; object poses are set only
-when a scenario is loaded, never during an episode.
+owns physics, the wrist sensor (ft_sensor.py) and ground truth. Physics only:
+grasping, pressing and pivoting come from contacts and friction; object poses are set
+only when a scenario is loaded, never during an episode.
+
+Joint targets arrive once per 20 ms tick; the actuators get them ramped linearly over
+the tick's ten physics steps, as a robot driver interpolates between 50 Hz setpoints.
+A step target into a stiff position servo jerks the arm every tick, and the wrist
+sensor felt that jerk as a +-10 N ripple in free motion.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
 
 import mujoco
 import numpy as np
 
+from sim_robot.ft_sensor import CUTOFF_HZ, FtNoise, FtSensor
 from sim_robot.model import robot
 from sim_robot.model.bottles import KINDS
-from sim_robot.model.world import TABLE_Z, TIMESTEP, scene_xml
+from sim_robot.model.contacts import friction_pairs
+from sim_robot.model.world import TIMESTEP, scene_xml
 from sim_robot.scenario import Scenario
 
 SUBSTEPS = 10  # 10 x 2 ms = one 20 ms control tick
@@ -23,15 +30,7 @@ TICK_S = SUBSTEPS * TIMESTEP
 GRAVITY = 9.81
 SETTLE_S = 0.4
 
-
-@dataclass
-class FtNoise:
-    """Wrist F/T sensor model: white noise plus a slowly drifting bias (random walk)."""
-
-    force_sigma: float = 0.08  # N
-    torque_sigma: float = 0.004  # N m
-    force_drift: float = 0.02  # N per sqrt(s)
-    torque_drift: float = 0.001  # N m per sqrt(s)
+__all__ = ["FtNoise", "GhostSim"]
 
 
 def entity_of(model: mujoco.MjModel, geom: int) -> str:
@@ -46,23 +45,23 @@ def entity_of(model: mujoco.MjModel, geom: int) -> str:
 
 
 class GhostSim:
-    def __init__(self, scenario: Scenario, noise: FtNoise | None = None, noise_seed: int = 0):
+    def __init__(
+        self,
+        scenario: Scenario,
+        noise: FtNoise | None = None,
+        noise_seed: int = 0,
+        interpolate: bool = True,
+        ft_cutoff_hz: float | None = CUTOFF_HZ,
+    ):
         self.noise = noise or FtNoise()
+        self.interpolate = interpolate
+        self.ft_cutoff_hz = ft_cutoff_hz
         self.load(scenario, noise_seed)
 
     # ------------------------------------------------------------------ loading
     def load(self, scenario: Scenario, noise_seed: int | None = None) -> None:
         self.scenario = scenario
-        bottles = []
-        for b in scenario.bottles:
-            pos, quat = b.pose()
-            bottles.append((b.name, KINDS[b.kind], pos, quat))
-        light = {
-            "dir": scenario.light_dir,
-            "diffuse": scenario.light_diffuse,
-            "ambient": scenario.light_ambient,
-        }
-        self.xml = scene_xml(bottles, light, scenario.head_jitter)
+        self.xml = world_xml(scenario)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -77,8 +76,7 @@ class GhostSim:
         self.rng = np.random.default_rng(
             [scenario.seed, noise_seed if noise_seed is not None else 0]
         )
-        self.f_bias = self.rng.normal(0, 0.3, 3)
-        self.t_bias = self.rng.normal(0, 0.015, 3)
+        self.sensor = FtSensor(self.rng, TIMESTEP, self.noise, self.ft_cutoff_hz)
         self.data.qpos[self.qadr] = robot.HOME
         self.data.ctrl[self.act] = robot.HOME
         mujoco.mj_forward(m, self.data)
@@ -87,6 +85,17 @@ class GhostSim:
             mujoco.mj_step(m, self.data)
         self.data.time = 0.0
         self.targets = robot.HOME.copy()
+        self._ramp_from = self.targets.copy()
+        self._ramp_step = SUBSTEPS
+        self.sensor.start(np.concatenate(self.wrench_true()))
+        self.sensor.tare()  # a driver tares its wrist sensor, gripper empty, before a task
+
+    @property
+    def target_kind(self):
+        """The lying bottle's kind as simulated (its fill as the variation set it)."""
+        kind = KINDS[self.scenario.lying.kind]
+        fill = self.scenario.variation.fill
+        return kind if fill is None else dataclasses.replace(kind, fill=fill)
 
     # ------------------------------------------------------------------ stepping
     @property
@@ -94,14 +103,21 @@ class GhostSim:
         return int(round(self.data.time * 1e9))
 
     def set_targets(self, q: np.ndarray) -> None:
+        """This tick's joint targets: reached by a linear ramp over the tick's steps."""
+        self._ramp_from = self.data.ctrl[self.act].copy()
         self.targets = np.asarray(q, dtype=float).copy()
-        self.data.ctrl[self.act] = self.targets
+        self._ramp_step = 0
+        if not self.interpolate:
+            self._ramp_step = SUBSTEPS
+            self.data.ctrl[self.act] = self.targets
 
     def substep(self) -> None:
+        if self._ramp_step < SUBSTEPS:
+            self._ramp_step += 1
+            a = self._ramp_step / SUBSTEPS
+            self.data.ctrl[self.act] = self._ramp_from + (self.targets - self._ramp_from) * a
         mujoco.mj_step(self.model, self.data)
-        dt = TIMESTEP
-        self.f_bias += self.rng.normal(0, self.noise.force_drift * np.sqrt(dt), 3)
-        self.t_bias += self.rng.normal(0, self.noise.torque_drift * np.sqrt(dt), 3)
+        self.sensor.step(np.concatenate(self.wrench_true()))
 
     def step_tick(self) -> None:
         for _ in range(SUBSTEPS):
@@ -132,17 +148,12 @@ class GhostSim:
         return f - f_static, t - t_static
 
     def wrench(self) -> tuple[np.ndarray, np.ndarray]:
-        """What the sensor reports: tared reading + bias drift + white noise."""
-        f, t = self.wrench_true()
-        f = f + self.f_bias + self.rng.normal(0, self.noise.force_sigma, 3)
-        t = t + self.t_bias + self.rng.normal(0, self.noise.torque_sigma, 3)
-        return f, t
+        """What the sensor reports: filtered reading + bias drift + white noise."""
+        return self.sensor.read()
 
     def tare(self) -> None:
         """Zero the bias, as a driver's tare command does with the gripper empty."""
-        f, t = self.wrench_true()
-        self.f_bias = -f
-        self.t_bias = -t
+        self.sensor.tare()
 
     # ------------------------------------------------------------------ truth
     def tool_position(self) -> np.ndarray:
@@ -180,4 +191,46 @@ class GhostSim:
         pos, _, tilt = self.bottle_pose(i)
         t = np.radians(min(tilt, 180 - tilt))
         half_h, r = kind.height / 2, kind.radius
-        return float(pos[2] - (half_h * np.cos(t) + r * np.sin(t)) - TABLE_Z)
+        return float(pos[2] - (half_h * np.cos(t) + r * np.sin(t)) - self.scenario.table_z)
+
+
+def world_xml(scenario: Scenario) -> str:
+    """The scenario's MJCF: bottles where it puts them, the table and cameras where its
+    store variation moves them, the lying bottle's fill and pairwise friction."""
+    v = scenario.variation
+    bottles = []
+    for i, b in enumerate(scenario.bottles):
+        kind = KINDS[b.kind]
+        if i == 0 and v.fill is not None:  # the lying bottle's fill: mass and centre of mass
+            kind = dataclasses.replace(kind, fill=v.fill)
+        bottles.append((b.name, kind, *b.pose(scenario.table_z)))
+    light = {
+        "dir": scenario.light_dir,
+        "diffuse": scenario.light_diffuse,
+        "ambient": scenario.light_ambient,
+    }
+
+    def xml(contact: str = "") -> str:
+        return scene_xml(
+            bottles,
+            light,
+            scenario.head_jitter,
+            table_dz=v.table_dz,
+            table_dx=v.table_dx,
+            gripper_cam_error=v.gripper_cam_error,
+            contact=contact,
+        )
+
+    if v.friction_table == 1.0 and v.friction_finger == 1.0:
+        return xml()
+    plain = mujoco.MjModel.from_xml_string(xml())  # what the geoms would mix to
+    pairs = friction_pairs(
+        plain,
+        scenario.lying.name,
+        {
+            "table": ("table_top", v.friction_table),
+            "finger_left": ("pad_left", v.friction_finger),
+            "finger_right": ("pad_right", v.friction_finger),
+        },
+    )
+    return xml(pairs)

@@ -1,9 +1,11 @@
-"""Scenarios from a seed: bottle kinds, poses, lighting and camera jitter.
+"""Scenarios from a seed: bottle kinds, poses, lighting, camera jitter, store variation.
 
 Split "trained" draws kinds, poses and arrangements that demonstrations cover;
 "untrained" draws held-out kinds for the lying bottle, lying yaws outside the
 trained range and a different arrangement of the standing bottles (the paper's
-Table I columns).
+Table I columns). Store variation (sim_robot/variation.py: table, bottle fill and
+friction, camera calibration) comes on top from its own random stream; "none" leaves
+today's scenes as they were.
 """
 
 from __future__ import annotations
@@ -15,8 +17,16 @@ import numpy as np
 
 from sim_robot.model.bottles import KINDS, TRAINED_KINDS, UNTRAINED_KINDS, lying_quat
 from sim_robot.model.world import TABLE_Z
+from sim_robot.variation import Mode, SceneVariation, draw
 
 Split = Literal["trained", "untrained"]
+
+# What a scenario seed is for. Demonstrations are collected from the first block,
+# evaluations draw from the second, the flywheel's recoveries from the third, so an
+# evaluation never meets a scene a policy was trained on (trainer.seeds checks it).
+COLLECT_SEEDS = range(0, 1_000_000)
+EVAL_SEEDS = range(1_000_000, 2_000_000)
+FLYWHEEL_SEEDS = range(2_000_000, 3_000_000)
 TRAINED_YAW = np.deg2rad(35.0)
 UNTRAINED_YAW = (np.deg2rad(35.0), np.deg2rad(60.0))
 
@@ -30,12 +40,12 @@ class Placement:
     y: float
     yaw: float
 
-    def pose(self) -> tuple[tuple[float, float, float], tuple[float, ...]]:
+    def pose(self, table_z: float = TABLE_Z) -> tuple[tuple[float, float, float], tuple]:
         k = KINDS[self.kind]
         if self.lying:
-            return (self.x, self.y, TABLE_Z + k.radius + 0.001), tuple(lying_quat(self.yaw))
+            return (self.x, self.y, table_z + k.radius + 0.001), tuple(lying_quat(self.yaw))
         q = (float(np.cos(self.yaw / 2)), 0.0, 0.0, float(np.sin(self.yaw / 2)))
-        return (self.x, self.y, TABLE_Z + k.height / 2 + 0.001), q
+        return (self.x, self.y, table_z + k.height / 2 + 0.001), q
 
 
 @dataclass(frozen=True)
@@ -47,10 +57,15 @@ class Scenario:
     light_diffuse: float = 0.7
     light_ambient: float = 0.35
     head_jitter: tuple[float, ...] = field(default=(0.0,) * 6)  # dx dy dz, dyaw dpitch droll
+    variation: SceneVariation = field(default_factory=SceneVariation)
 
     @property
     def lying(self) -> Placement:
         return self.bottles[0]
+
+    @property
+    def table_z(self) -> float:
+        return TABLE_Z + self.variation.table_dz
 
     def summary(self) -> dict:
         d = asdict(self)
@@ -58,10 +73,16 @@ class Scenario:
         return d
 
 
-def generate(seed: int, split: Split = "trained", kinds: list[str] | None = None) -> Scenario:
-    """A reproducible scenario: the same seed and split always give the same world."""
+def generate(
+    seed: int,
+    split: Split = "trained",
+    kinds: list[str] | None = None,
+    variation: Mode = "store",
+) -> Scenario:
+    """A reproducible scenario: the same seed, split and variation give the same world."""
     if split not in ("trained", "untrained"):
         raise ValueError(f"unknown split {split!r}")
+    scene = draw(seed, split, variation)
     rng = np.random.default_rng([seed, 0 if split == "trained" else 1])
     pool = TRAINED_KINDS if split == "trained" else UNTRAINED_KINDS
     if kinds:
@@ -100,6 +121,7 @@ def generate(seed: int, split: Split = "trained", kinds: list[str] | None = None
             float(v)
             for v in np.concatenate([rng.normal(0, 0.01, 3), rng.normal(0, np.deg2rad(1.5), 3)])
         ),
+        variation=scene,
     )
 
 

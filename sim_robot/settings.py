@@ -17,6 +17,9 @@ class SimRobotSettings(ProcessSettings):
     clock: ClockMode = ClockMode.REALTIME
     scenario_seed: int = 0
     split: Literal["trained", "untrained"] = "trained"
+    variation: Literal["store", "none"] = Field(
+        "store", description="store variation on the start scenario (resets say their own)"
+    )
     cameras: bool = True
     jpeg_quality: int = Field(85, ge=10, le=100)
     watchdog_s: float = Field(0.1, gt=0, description="hold when the owner is silent this long")
@@ -26,3 +29,9 @@ class SimRobotSettings(ProcessSettings):
     max_jump_rad: float = Field(0.35, gt=0, description="reject commands further than this")
     max_jump_m: float = Field(0.10, gt=0, description="same, for the rail")
     status_period_s: float = 1.0
+    target_interpolation: bool = Field(
+        True, description="ramp each tick's joint targets over its physics steps, as drivers do"
+    )
+    ft_cutoff_hz: float = Field(
+        15.0, ge=0, description="wrist sensor anti-alias low-pass cutoff (0: unfiltered)"
+    )

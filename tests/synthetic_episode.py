@@ -112,7 +112,13 @@ def write_episode(
                 msgs.append((st, key, s.CompressedImage, s.encode(img)))
     w.metadata(
         "episode_start",
-        {"robot_id": RID, "operator": "synthetic", "task": "synthetic task", "scenario_seed": seed},
+        {
+            "robot_id": RID,
+            "operator": "synthetic",
+            "task": "synthetic task",
+            "scenario_seed": seed,
+            "scenario_split": "trained",
+        },
     )
     for st, key, model, data in sorted(msgs, key=lambda m: m[0]):
         w.add(key, model, data, st, st)

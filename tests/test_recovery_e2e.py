@@ -159,3 +159,38 @@ def test_killing_the_policy_server_escalates_and_the_robot_holds(stack_without_o
     time.sleep(1.5)
     after = np.array(joints.recv(timeout=3)[0].position)
     assert np.max(np.abs(after - before)) < 5e-3  # held: no owner, no motion
+
+
+@pytest.mark.timeout(600)
+def test_the_operator_hands_back_and_the_policy_resumes_at_that_stage(
+    router,
+    tmp_path,
+    checkpoint,  # noqa: F811
+    monkeypatch,
+):
+    monkeypatch.setenv("PNR_TELEOP_HANDBACK_AT", "press")  # "finish this for me" after Pick
+    base, procs = start_stack(router, tmp_path, checkpoint, monkeypatch, operator=True)
+    try:
+        r = httpx.post(
+            f"{base}/v1/recoveries",
+            json={"robot_id": RID, "case": "fallen_bottle"},
+            headers=AUTH,
+            timeout=10,
+        )
+        rid = r.json()["id"]
+        doc = wait_state(base, rid, ("resolved_by_operator", "failed", "succeeded"), 400)
+    finally:
+        for p in reversed(procs):
+            stop(p)
+    events = doc["events"]
+    kinds = [e["kind"] for e in events]
+    assert "handed_back" in kinds, kinds
+    assert [h["stage"] for h in doc["handbacks"]] == ["press"]
+    # the tiny policy failed Pick; the operator picked and handed back; the detectors then
+    # watched the policy from Press (it fails there too) and the operator finished
+    escalated = [e["stage"] for e in events if e["kind"] == "escalated" and e["stage"]]
+    assert escalated == ["pick", "press"], kinds
+    back = kinds.index("handed_back")
+    started = [e["stage"] for e in events[back:] if e["kind"] == "stage_started"]
+    assert started[0] == "press" and "pick" not in started
+    assert doc["state"] == "resolved_by_operator", doc["reason"]

@@ -53,6 +53,8 @@ def test_mutations_need_the_token_and_cases_are_a_registry(api):
     assert r.status_code == 422 and r.json()["detail"]["known"] == ["fallen_bottle"]
     r = client.post("/v1/recoveries", json={**body, "robot_id": "bad id!"}, headers=AUTH)
     assert r.status_code == 422
+    r = client.post("/v1/recoveries", json={**body, "from_stage": "juggle"}, headers=AUTH)
+    assert r.status_code == 422 and "from_stage" in r.text  # press or place ("finish this")
     assert client.post("/v1/recoveries/nope/cancel", headers=AUTH).status_code == 404
     assert client.get("/v1/recoveries/nope").status_code == 404
     assert client.get("/healthz").json() == {"status": "ok"}
@@ -69,6 +71,7 @@ def test_a_recovery_on_a_dead_robot_fails_with_the_reason(api):
     rid = r.json()["id"]
     doc = wait_state(client, rid, ("failed",))
     assert doc["reason"] == "robot ghost-01 is not alive"
+    assert doc["from_stage"] == "pick" and doc["handbacks"] == []
     kinds = [e["kind"] for e in doc["events"]]
     assert kinds == ["created", "finished"]
     stream = client.get(f"/v1/recoveries/{rid}/events")

@@ -363,3 +363,24 @@ def test_unwritable_output_and_full_disk(router, tmp_path):
     fixed, kept, _ = repair(path)
     assert kept > 100
     validate_file(fixed)
+
+
+def test_the_demonstrator_releases_on_the_load_transfer_wherever_the_table_is(tmp_path):
+    """Two scenes of the same can whose tables differ by 28 mm (store variation): the
+    operator opens the hand just after the table takes the load (truth), and its hand is
+    that much higher on the higher table: it waits on the wrench, not on a height."""
+    from benchmarks.bench_ft import analyse
+    from recorder.collect import collect
+    from sim_robot.variation import draw
+
+    rows = {}
+    for seed in (10, 17):  # can_500 on a table 13.8 mm low, and 13.9 mm high
+        res = collect(1, "trained", tmp_path / str(seed), seed=seed, cameras=False)
+        assert res[0].outcome == "success", res
+        rows[seed] = analyse(Path(res[0].file))
+    for seed, row in rows.items():
+        assert 0.0 <= row["release_lag_s"] <= 0.3, (seed, row["release_lag_s"])
+        assert row["table_z"] == pytest.approx(0.75 + draw(seed, "trained").table_dz)
+    table_step = rows[17]["table_z"] - rows[10]["table_z"]
+    hand_step = rows[17]["release_tool_z"] - rows[10]["release_tool_z"]
+    assert table_step > 0.025 and abs(hand_step - table_step) < 0.012, (table_step, hand_step)

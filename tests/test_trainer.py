@@ -56,6 +56,7 @@ def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
     assert run["amp"] == config["use_amp"] == use_amp("auto", "cpu")  # as lerobot was told
     assert run["step"] == 20 and run["invocations"] == 1 and run["finished"]
     assert run["episodes"] == 2 and run["frames"] > 0 and run["wall_s"] > run["train_s"] > 0
+    assert run["scenarios"] == {"trained": [0, 1]}  # the scenes it learnt from (seed checks)
 
     # as if the run had gone on past its checkpoint at 20 and been killed at 25
     with open(out / "loss.csv", "a") as f:

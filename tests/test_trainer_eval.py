@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -17,6 +18,7 @@ from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT f
 from trainer.evaluate import summarize
 from trainer.journal import JournalError, TrialJournal, journal_path
 from trainer.report import paired, results_markdown
+from trainer.seeds import training_overlap
 from trainer.stats import mcnemar_exact, wilson
 
 
@@ -126,7 +128,7 @@ def _stack_after_first_trial(proc: subprocess.Popen, journal) -> list[psutil.Pro
 def test_sigterm_stops_the_eval_and_its_stack_and_resume_keeps_its_trials(checkpoint, tmp_path):  # noqa: F811, E501
     out = tmp_path / "evals" / "cut.json"
     journal = journal_path(out)
-    args = _eval_args(checkpoint, out, "--max-sim-s", "2", "--workers", "2")
+    args = _eval_args(checkpoint, out, "--max-sim-s", "2", "--workers", "2", "--seed", "100")
     proc = subprocess.Popen(
         [*args, "--trials", "50"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -146,7 +148,7 @@ def test_sigterm_stops_the_eval_and_its_stack_and_resume_keeps_its_trials(checkp
 
     again = subprocess.run([*args, "--trials", "50"], cwd=ROOT, capture_output=True, text=True)
     assert again.returncode == 2 and "pass --resume" in again.stderr  # not silently redone
-    n = max(kept) + 2  # at least one trial still to run
+    n = max(kept) - 100 + 2  # at least one trial still to run
     resumed = subprocess.run(
         [*args, "--trials", str(n), "--resume"],
         cwd=ROOT, capture_output=True, text=True, timeout=300,
@@ -154,7 +156,7 @@ def test_sigterm_stops_the_eval_and_its_stack_and_resume_keeps_its_trials(checkp
     assert resumed.returncode == 0, resumed.stdout[-2000:] + resumed.stderr[-2000:]
     assert f"{len(kept)} of {n} trials kept" in resumed.stdout
     result = json.loads(out.read_text())
-    assert [t["seed"] for t in result["trials"]] == list(range(n))
+    assert [t["seed"] for t in result["trials"]] == list(range(100, 100 + n))
     assert result["trials_resumed"] == len(kept) and result["summary"]["trials"] == n
     for t in result["trials"]:
         if t["seed"] in kept:
@@ -180,6 +182,74 @@ def test_a_stack_part_that_dies_ends_the_eval_promptly_and_keeps_its_trials(chec
     gone, alive = psutil.wait_procs(children, timeout=30)
     assert not alive, [p.cmdline() for p in alive]
     assert not out.exists() and len(journal.read_text().splitlines()) >= 2
+
+
+@pytest.mark.timeout(900)
+def test_eval_from_a_stage_hands_the_robot_over_and_judges_the_rest(checkpoint, tmp_path):  # noqa: F811, E501
+    out = tmp_path / "evals" / "from.json"
+    proc = subprocess.run(
+        _eval_args(checkpoint, out, "--trials", "2", "--max-sim-s", "3", "--from-stage",
+                   "press", "--compare", str(checkpoint)),
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    result = json.loads(out.read_text())
+    assert result["from_stage"] == "press" and result["variation"] == "store"
+    assert [t["seed"] for t in result["trials"]] == [1_000_000, 1_000_001]  # evaluation block
+    for t in result["trials"]:
+        assert not t.get("operator_failed"), t  # the operator picked, then let go
+        assert t["stages"]["pick"] == 0.0 and t["stages"]["press"] is None  # tiny: no press
+        assert t["from_stage"] == "press" and t["failure"] and not t["success"]
+        assert t["first_hold_s"] == 0.0  # the bottle was in the hand when the policy got it
+    assert result["summary"]["operator_failed"] == 0
+    assert "| operator |" in proc.stdout and "McNemar p" in proc.stdout
+    twin = json.loads(out.with_name("from_compare.json").read_text())
+    assert [t["stages"] for t in twin["trials"]] == [t["stages"] for t in result["trials"]]
+    md = tmp_path / "RESULTS.md"
+    subprocess.run(
+        [sys.executable, "-m", "trainer", "table", "--evals", str(out.parent), "--out", str(md)],
+        cwd=ROOT, check=True, capture_output=True, timeout=120,
+    )  # fmt: skip
+    text = md.read_text()
+    assert "## From Press: the operator hands over, the policy finishes" in text
+    assert "--from-stage press" in text and "No full evaluations stored yet." in text
+
+    place = tmp_path / "evals" / "place.json"
+    proc = subprocess.run(
+        _eval_args(checkpoint, place, "--trials", "1", "--max-sim-s", "2", "--from-stage",
+                   "place", "--seed", "1000007"),
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    (t,) = json.loads(place.read_text())["trials"]
+    assert t["stages"]["pick"] == 0.0 and t["stages"]["press"] == 0.0, t  # by the operator
+    assert t["stages"]["place"] is None and not t.get("operator_failed")
+
+
+def test_eval_refuses_seeds_the_checkpoint_was_trained_on(checkpoint, tmp_path):  # noqa: F811
+    run = tmp_path / "run"
+    shutil.copytree(checkpoint, run / "checkpoints" / "last" / "pretrained_model")
+    rec = json.loads((checkpoint.parents[2] / "pnr_train.json").read_text())
+    rec["scenarios"] = {"trained": [3, 4, 1_000_001]}
+    (run / "pnr_train.json").write_text(json.dumps(rec))
+    ckpt = run / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "e.json"
+    proc = subprocess.run(
+        _eval_args(ckpt, out, "--trials", "5"), cwd=ROOT, capture_output=True, text=True,
+        timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2 and not out.exists()
+    assert "1 of the 5 evaluation seeds (trained 1000001..1000001)" in proc.stderr
+    assert "--allow-training-seeds" in proc.stderr
+    untrained = subprocess.run(
+        _eval_args(ckpt, out, "--trials", "1", "--seed", "3", "--split", "untrained",
+                   "--max-sim-s", "1"),
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert untrained.returncode == 0, untrained.stderr[-2000:]  # seed 3 of the other split
+    assert json.loads(out.read_text())["trials"][0]["seed"] == 3
+    assert training_overlap({}, "trained", range(3)) is None  # no record: cannot tell
+    assert training_overlap(rec, "trained", range(5)) == [3, 4]
 
 
 def test_journal_keeps_whole_lines_under_the_same_conditions(tmp_path):

@@ -14,6 +14,7 @@ from typing import Annotated
 import typer
 
 from services.fabric.cli import raise_interrupt, setup_logging
+from sim_robot.scenario import EVAL_SEEDS, FLYWHEEL_SEEDS
 
 app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
 
@@ -39,6 +40,14 @@ def train_cmd(
     ] = False,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out.")] = False,
     seed: Annotated[int, typer.Option(help="Training seed.")] = 1000,
+    augment: Annotated[
+        bool | None,
+        typer.Option(
+            "--augment/--no-augment",
+            help="lerobot image augmentation (colour jitter, small shifts); default: the "
+            "preset's (small: on).",
+        ),
+    ] = None,
 ) -> None:
     """Train FTACT or the ACT baseline with stock lerobot-train and a preset."""
     from trainer.train import TrainError, TrainRequest, train
@@ -59,6 +68,7 @@ def train_cmd(
         imagenet=imagenet,
         resume=resume,
         seed=seed,
+        augment=augment,
     )
     signal.signal(signal.SIGTERM, raise_interrupt)  # stop lerobot-train with it
     try:
@@ -83,6 +93,8 @@ def _eval_one(
     workers: int,
     out: Path,
     resume: bool,
+    from_stage: str | None = None,
+    variation: str = "store",
 ) -> dict:
     """One checkpoint's evaluation; each finished trial goes to a journal next to out
     first, so an interrupted run can go on with --resume."""
@@ -100,8 +112,16 @@ def _eval_one(
         connect=connect,
         log_dir=out.parent / "eval_logs",
         workers=workers,
+        from_stage=from_stage,
+        variation=variation,
     )
-    conditions = {"checkpoint": str(checkpoint.resolve()), "split": split, "max_sim_s": max_sim_s}
+    conditions = {
+        "checkpoint": str(checkpoint.resolve()),
+        "split": split,
+        "max_sim_s": max_sim_s,
+        "from_stage": from_stage,
+        "variation": variation,
+    }
     journal = TrialJournal(journal_path(out), conditions)
     done = journal.open(resume)
     if resume:
@@ -126,13 +146,71 @@ def _eval_one(
     return result
 
 
+def run_name(checkpoint: Path) -> str:
+    """The run a checkpoint belongs to: RUN/checkpoints/STEP/pretrained_model, or the
+    folder itself for a shipped model (models/ftact)."""
+    p = checkpoint.resolve()
+    return p.parent.parent.parent.name if p.parent.parent.name == "checkpoints" else p.name
+
+
+def _check_seeds(checkpoints: list[Path], split: str, seed: int, trials: int, allow: bool) -> None:
+    """Refuse evaluation seeds a checkpoint was trained on (unless allowed: then warn)."""
+    from trainer.report import training_record
+    from trainer.seeds import training_overlap
+
+    for ck in checkpoints:
+        seen = training_overlap(
+            training_record(str(ck.resolve())), split, range(seed, seed + trials)
+        )
+        if seen is None:
+            typer.echo(
+                f"WARNING: {ck} has no record of its training scenes; cannot check that the "
+                "evaluation seeds are new to it",
+                err=True,
+            )
+        elif seen:
+            text = (
+                f"{len(seen)} of the {trials} evaluation seeds ({split} {seen[0]}..{seen[-1]}) "
+                f"are scenes {ck} was trained on"
+            )
+            if not allow:
+                typer.echo(
+                    f"trainer eval: {text}; choose other seeds (evaluation seeds start at "
+                    "1000000) or pass --allow-training-seeds to measure that on purpose",
+                    err=True,
+                )
+                raise typer.Exit(2)
+            typer.echo(f"WARNING: {text} (--allow-training-seeds)", err=True)
+
+
 @app.command("eval")
 def eval_cmd(
     checkpoint: Annotated[Path, typer.Option(help="A pretrained_model folder.")],
     split: Annotated[str, typer.Option(help="trained or untrained bottles.")] = "trained",
     trials: Annotated[int, typer.Option(help="Trials (seeds seed..seed+N-1).")] = 50,
-    seed: Annotated[int, typer.Option(help="First scenario seed.")] = 0,
-    max_sim_s: Annotated[float, typer.Option(help="Time limit per trial (sim seconds).")] = 45.0,
+    seed: Annotated[
+        int, typer.Option(help="First scenario seed (the evaluation block starts at 1000000).")
+    ] = EVAL_SEEDS.start,
+    max_sim_s: Annotated[
+        float, typer.Option(help="Time limit per trial (sim seconds of the policy's part).")
+    ] = 45.0,
+    from_stage: Annotated[
+        str | None,
+        typer.Option(
+            help="press or place: the scripted operator does the stages before it, then "
+            "hands the robot to the policy; only the rest is judged."
+        ),
+    ] = None,
+    variation: Annotated[
+        str, typer.Option(help="store (scenes vary as in a store) or none (nominal scenes).")
+    ] = "store",
+    allow_training_seeds: Annotated[
+        bool,
+        typer.Option(
+            "--allow-training-seeds",
+            help="Evaluate on seeds the checkpoint was trained on (memory, on purpose).",
+        ),
+    ] = False,
     out: Annotated[Path | None, typer.Option(help="JSON file (default runs/evals/...).")] = None,
     compare: Annotated[
         Path | None, typer.Option(help="A second checkpoint, evaluated on the same seeds.")
@@ -158,19 +236,42 @@ def eval_cmd(
         raise typer.BadParameter("--trials must be >= 1")
     if workers < 1 or (connect is not None and workers != 1):
         raise typer.BadParameter("--workers must be >= 1, and 1 with --connect")
+    if from_stage not in (None, "press", "place"):
+        raise typer.BadParameter("--from-stage must be press or place")
+    if variation not in ("store", "none"):
+        raise typer.BadParameter("--variation must be store or none")
     for ck in (checkpoint, compare):
         if ck is not None and not (ck / "config.json").is_file():
             raise typer.BadParameter(f"no checkpoint at {ck} (config.json missing)")
+    _check_seeds(
+        [ck for ck in (checkpoint, compare) if ck], split, seed, trials, allow_training_seeds
+    )
     setup_logging("warning")
     signal.signal(signal.SIGTERM, raise_interrupt)  # so the stack it started is stopped too
-    stem = f"{checkpoint.parent.parent.parent.name}_{split}_s{seed}_n{trials}"
+    stem = f"{run_name(checkpoint)}_{split}_s{seed}_n{trials}"
+    if from_stage:
+        stem += f"_from-{from_stage}"
+    if variation != "store":
+        stem += f"_var-{variation}"
     out = out or Path("runs/evals") / f"{stem}.json"
     runs = [(checkpoint, out)]
     if compare is not None:
         runs.append((compare, out.with_name(out.stem + "_compare.json")))
     try:
         results = [
-            _eval_one(ck, split, trials, seed, max_sim_s, connect, workers, path, resume)
+            _eval_one(
+                ck,
+                split,
+                trials,
+                seed,
+                max_sim_s,
+                connect,
+                workers,
+                path,
+                resume,
+                from_stage,
+                variation,
+            )
             for ck, path in runs
         ]
     except KeyboardInterrupt:
@@ -195,6 +296,72 @@ def eval_cmd(
         typer.echo("")
         typer.echo(compare_md(results[0], results[1]))
     typer.echo(f"written: {out}")
+
+
+@app.command("flywheel")
+def flywheel_cmd(
+    checkpoint: Annotated[Path, typer.Option(help="Policy 0: a pretrained_model folder.")],
+    dataset: Annotated[Path, typer.Option(help="The dataset its run trained on.")],
+    out: Annotated[Path, typer.Option(help="Flywheel folder (its dataset, run, rounds).")] = Path(
+        "runs/flywheel"
+    ),
+    rounds: Annotated[int, typer.Option(help="Rounds of recoveries + fine-tune.")] = 3,
+    recoveries: Annotated[int, typer.Option(help="Recoveries per round.")] = 10,
+    split: Annotated[str, typer.Option(help="trained or untrained scenes.")] = "trained",
+    seed: Annotated[int, typer.Option(help="First recovery scene (the flywheel block).")] = (
+        FLYWHEEL_SEEDS.start
+    ),
+    finetune_steps: Annotated[int, typer.Option(help="Training steps per round.")] = 1000,
+    eval_trials: Annotated[int, typer.Option(help="Evaluation trials per policy.")] = 20,
+    eval_seed: Annotated[int, typer.Option(help="First evaluation seed.")] = EVAL_SEEDS.start,
+    max_sim_s: Annotated[float, typer.Option(help="Evaluation trial time limit.")] = 45.0,
+    workers: Annotated[int, typer.Option(help="Sim robots per evaluation.")] = 2,
+) -> None:
+    """Recoveries through the supervisor, the operator's interventions into the data,
+    fine-tune, evaluate; round after round (resumable: the same command goes on)."""
+    from services.fabric import QueryError
+    from trainer.flywheel import FlywheelError, FlywheelRequest, run_flywheel
+
+    if not (checkpoint / "config.json").is_file():
+        raise typer.BadParameter(f"no checkpoint at {checkpoint} (config.json missing)")
+    if not (dataset / "meta" / "info.json").is_file():
+        raise typer.BadParameter(f"no dataset at {dataset} (meta/info.json missing)")
+    if split not in ("trained", "untrained"):
+        raise typer.BadParameter("--split must be trained or untrained")
+    setup_logging("warning")
+    signal.signal(signal.SIGTERM, raise_interrupt)
+    req = FlywheelRequest(
+        checkpoint=checkpoint,
+        dataset=dataset,
+        out=out,
+        rounds=rounds,
+        recoveries=recoveries,
+        split=split,
+        seed=seed,
+        finetune_steps=finetune_steps,
+        eval_trials=eval_trials,
+        eval_seed=eval_seed,
+        eval_max_sim_s=max_sim_s,
+        workers=workers,
+    )
+    try:
+        records = run_flywheel(req, echo=typer.echo)
+    except KeyboardInterrupt:
+        typer.echo("trainer flywheel: interrupted; run the same command to go on")
+        raise typer.Exit(130) from None
+    except (FlywheelError, RuntimeError, QueryError) as err:
+        typer.echo(f"trainer flywheel: {err}; run the same command to go on", err=True)
+        raise typer.Exit(1) from None
+    typer.echo("| round | handed over | autonomous | interventions | frames added | eval after |")
+    typer.echo("|---|---|---|---|---|---|")
+    for r in records:
+        h, e = r["handover"], r["eval_after"]
+        typer.echo(
+            f"| {r['round']} | {h['k']}/{h['n']} ({100 * h['rate']:.0f}%) | "
+            f"{r['autonomous_success']['k']}/{h['n']} | {r['interventions']} | "
+            f"{r['added']['frames']} | {100 * e['rate']:.0f}% of {e['trials']} |"
+        )
+    typer.echo(f"plot: {out / 'flywheel.png'}")
 
 
 @app.command("probe")
@@ -261,10 +428,11 @@ def table_cmd(
         figure = png.name
     out.parent.mkdir(parents=True, exist_ok=True)
     chart = None
-    if results:
+    full = [r for r in results if not r.get("from_stage")]
+    if full:
         from trainer.figure import plot_table
 
-        chart = plot_table(results, out.parent / "results_table.png").name
+        chart = plot_table(full, out.parent / "results_table.png").name
     text = discussion.read_text() if discussion is not None else None
     out.write_text(results_markdown(results, figure=figure, discussion=text, chart=chart))
     typer.echo(f"{out}: {len(results)} evaluations")

@@ -8,6 +8,13 @@ seed, seed+1, ... so two checkpoints meet identical scenarios. With workers > 1 
 many sim robots run trials side by side (one lockstep clock each, one policy server):
 a lockstep trial is a chain of waits between processes, so a second chain fills the
 idle time; a trial's outcome depends only on its seed, not on which robot ran it.
+
+From a stage (`from_stage` press or place): the scripted operator first does the
+stages before it through the normal VR path (its own teleop bridge per robot, the
+operator's style drawn from the seed), ends its session so the bridge lets go of the
+robot, which holds the bottle; then the policy claims control and is started, as in
+any handback, and the judge and the detectors score only what is left. A trial whose
+lead-in the operator itself did not finish is kept, marked, and left out of the rates.
 """
 
 from __future__ import annotations
@@ -63,11 +70,23 @@ class EvalRequest:
     connect: str | None = None  # a running stack (router endpoint); default: start one
     log_dir: Path | None = None
     workers: int = 1  # sim robots running trials side by side (own stack only)
+    from_stage: str | None = None  # press | place: the operator does the stages before it
+    variation: str = "store"  # the scenes' store variation (sim_robot/variation.py), or none
 
     def robot_ids(self) -> list[str]:
         if self.workers == 1:
             return [self.robot_id]
         return [f"{self.robot_id}-w{k}" for k in range(1, self.workers + 1)]
+
+
+def lead_in(operator, seed: int, stage: Stage) -> tuple[bool, float]:
+    """The operator does the stages before `stage` and lets go: (done, wall seconds)."""
+    from services.teleop.scripted import Outcome
+
+    t0 = time.monotonic()
+    operator.reseed(seed)
+    outcome = operator.episode(stop_at=stage.value)
+    return outcome == Outcome.SUCCESS, time.monotonic() - t0
 
 
 def run_trial(
@@ -78,15 +97,37 @@ def run_trial(
     split: str,
     max_sim_s: float,
     cancel: threading.Event | None = None,
+    from_stage: Stage = Stage.PICK,
+    variation: str = "store",
+    operator=None,
 ) -> dict:
     """One judged trial. A policy that stops itself (invalid chunks, a failing model)
     ends the trial as a failure of the policy; a robot that stops ticking, or a trial
     taking 10x its sim time in wall time, is an error of the set-up and raises."""
     reply = query(
-        z, keys.sim_reset(rid), SimResetRequest(seed=seed, split=split), SimResetReply, timeout=30.0
+        z,
+        keys.sim_reset(rid),
+        SimResetRequest(seed=seed, split=split, variation=variation),
+        SimResetReply,
+        timeout=30.0,
     )
     if not reply.ok:
         raise RuntimeError(f"reset failed: {reply.reason}")
+    lead = None
+    if from_stage != Stage.PICK:
+        time.sleep(0.2)  # the operator's eyes: a truth sample of the new scene
+        done, lead_s = lead_in(operator, seed, from_stage)
+        lead = {"from_stage": from_stage.value, "lead_in_wall_s": round(lead_s, 2)}
+        if not done:
+            return {
+                "seed": seed,
+                "robot": rid,
+                "operator_failed": True,
+                "success": False,
+                "stages": {st: None for st in STAGES},
+                "failure": f"the operator did not finish the stages before {from_stage.value}",
+                **lead,
+            }
     latest: dict = {}
 
     def keep(name):
@@ -105,7 +146,7 @@ def run_trial(
         TypedSubscriber(z, keys.policy_status(rid), PolicyStatus, keep("policy")),
     ]
     policy_id = keys.policy_client_id(rid)
-    judge, tracker = StageJudge(), StageTracker()
+    judge, tracker = StageJudge(start=from_stage), StageTracker(start=from_stage)
     t0 = None
     wall = time.monotonic()
     wall_limit = max(120.0, 10 * max_sim_s)
@@ -174,10 +215,15 @@ def run_trial(
         "escalation_stage": tracker.failure.stage.value if tracker.failure else None,
         "escalation_reason": tracker.failure.reason if tracker.failure else None,
         "detected": dict(tracker.confirmed),
+        **(lead or {}),
     }
 
 
 def summarize(trials: list[dict]) -> dict:
+    """Rates over the trials the policy got; a from-stage trial whose lead-in the
+    operator did not finish is counted apart (`operator_failed`)."""
+    lost = [t for t in trials if t.get("operator_failed")]
+    trials = [t for t in trials if not t.get("operator_failed")]
     n = len(trials)
     stages = {}
     for st in STAGES:
@@ -206,6 +252,7 @@ def summarize(trials: list[dict]) -> dict:
             "held": sum(t.get("first_hold_s") is not None for t in no_pick),
         },
         "total": {"success": total, "rate": total / n if n else 0.0, "ci95": [lo, hi]},
+        "operator_failed": len(lost),
         "escalation_vs_truth": {
             "escalated_and_failed": sum(e and f for e, f in zip(esc, failed, strict=True)),
             "escalated_but_succeeded": sum(e and not f for e, f in zip(esc, failed, strict=True)),
@@ -213,6 +260,14 @@ def summarize(trials: list[dict]) -> dict:
             "quiet_and_succeeded": sum(not e and not f for e, f in zip(esc, failed, strict=True)),
         },
     }
+
+
+def operator_for(z, rid: str):
+    """The scripted operator that does a from-stage trial's lead-in on robot `rid`."""
+    from services.teleop.scripted import ScriptedOperator
+    from services.teleop.settings import TeleopSettings
+
+    return ScriptedOperator(TeleopSettings(robot_id=rid, operator="scripted-lead-in"), z)
 
 
 def run_trials(
@@ -233,14 +288,35 @@ def run_trials(
     lock, failed = threading.Lock(), threading.Event()
     errors: list[BaseException] = []
 
+    from_stage = Stage(req.from_stage) if req.from_stage else Stage.PICK
+
     def worker(rid: str) -> None:
+        op = operator_for(z, rid) if from_stage != Stage.PICK else None
+        try:
+            trials_on(rid, op)
+        finally:
+            if op is not None:
+                op.close()
+
+    def trials_on(rid: str, op) -> None:
         while not failed.is_set():
             with lock:
                 seed = next(seeds, None)
             if seed is None:
                 return
             try:
-                trial = run_trial(z, rid, checkpoint, seed, req.split, req.max_sim_s, failed)
+                trial = run_trial(
+                    z,
+                    rid,
+                    checkpoint,
+                    seed,
+                    req.split,
+                    req.max_sim_s,
+                    failed,
+                    from_stage,
+                    req.variation,
+                    op,
+                )
             except BaseException as err:  # noqa: BLE001 - handed to the main thread
                 with lock:
                     errors.append(err)
@@ -307,11 +383,21 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
                             req.split,
                             "--scenario",
                             str(req.seed),
+                            "--variation",
+                            req.variation,
                         ],
                         log_dir,
                         "sim_robot" if len(rids) == 1 else f"sim_robot-{rid}",
                     )
                 )
+                if req.from_stage:  # the lead-in's VR path: a teleop bridge per robot
+                    children.append(
+                        _spawn(
+                            ["-m", "services.teleop", "--connect", endpoint, "--robot-id", rid],
+                            log_dir,
+                            "teleop" if len(rids) == 1 else f"teleop-{rid}",
+                        )
+                    )
             children.append(
                 _spawn(
                     ["-m", "services.policy_server", "--connect", endpoint],
@@ -322,6 +408,8 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
         z = open_session(ZenohSettings(connect=[endpoint]))
         watcher = LivelinessWatcher(z)
         expected = [("sim_robot", rid) for rid in rids] + [("policy_server", "policy-server")]
+        if req.from_stage:
+            expected += [("teleop", rid) for rid in rids]
         for kind, ident in expected:
             if not watcher.wait_for(kind, ident, timeout=120):
                 raise RuntimeError(f"{kind} {ident} did not come up (logs in {log_dir})")
@@ -347,6 +435,8 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
         "split": req.split,
         "seed": req.seed,
         "max_sim_s": req.max_sim_s,
+        "from_stage": req.from_stage,
+        "variation": req.variation,
         "workers": req.workers,
         "trials_resumed": sum(t["seed"] in (done or {}) for t in trials),
         "summary": summarize(trials),

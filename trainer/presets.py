@@ -8,6 +8,10 @@ small: the CPU preset (whether it trains a useful policy is what Table I says): 
        scaled 4x from its 1e-5), 10k steps = 320k samples, about 4 passes over 100
        episodes (17 M parameters; 1.2 s a step on 2 cores with bf16 autocast: about
        3.4 h; a checkpoint every 1000 steps, so --resume loses little).
+       Image augmentation on (lerobot's image_transforms: up to 3 of colour jitter,
+       sharpness and a small affine shift/rotation per sample): 400 demonstrations from
+       scratch is few, and shift augmentation is the standard remedy for visuomotor
+       policies that overfit where things are in the image.
 tiny:  for tests: a 32-wide transformer, 20 steps.
 """
 
@@ -26,6 +30,7 @@ class Preset:
     save_freq: int = 20_000
     log_freq: int = 200
     num_workers: int = 4
+    augment: bool = False  # lerobot image_transforms (colour jitter, sharpness, affine)
 
 
 PRESETS: dict[str, Preset] = {
@@ -58,6 +63,7 @@ PRESETS: dict[str, Preset] = {
         save_freq=1_000,
         log_freq=50,
         num_workers=2,
+        augment=True,
     ),
     "tiny": Preset(
         "tiny",

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from trainer.presets import PRESETS, Preset
+from trainer.seeds import dataset_scenarios, merge
 
 VARIANT_LAYOUT = {"ftact": ("ftact", "ftact_env"), "act": ("act",)}
 LOSS_LINE = re.compile(r"step:(\S+) .*?\bloss:([0-9.eE+-]+)")
@@ -40,6 +41,8 @@ class TrainRequest:
     imagenet: bool = False
     resume: bool = False
     seed: int = 1000
+    parent_scenarios: dict | None = None  # a fine-tune: the scenes its parent learnt from
+    augment: bool | None = None  # image augmentation; None: the preset's choice
 
 
 class TrainError(Exception):
@@ -86,6 +89,14 @@ def use_amp(amp: str, device: str) -> bool:
     return device == "cpu" and bool(torch.cpu._is_amx_tile_supported())
 
 
+def augmented(req: TrainRequest, preset: Preset) -> bool:
+    """Whether the run trains with lerobot's image augmentation (a resume keeps its own)."""
+    if req.resume:
+        cfg = json.loads(resume_config(req.out).read_text())
+        return bool(cfg["dataset"]["image_transforms"]["enable"])
+    return preset.augment if req.augment is None else req.augment
+
+
 def resume_config(out: Path) -> Path:
     return out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
 
@@ -98,7 +109,8 @@ def lerobot_args(
         if not cfg.is_file():
             raise TrainError(f"nothing to resume: {cfg} does not exist")
         extra = [f"--steps={req.steps}"] if req.steps else []
-        return ["--resume=true", f"--config_path={cfg}", *extra]
+        # the dataset given now: the same folder grown (interventions), or its copy
+        return ["--resume=true", f"--config_path={cfg}", f"--dataset.root={req.dataset}", *extra]
     args = [
         f"--dataset.repo_id={req.repo_id}",
         f"--dataset.root={req.dataset}",
@@ -116,6 +128,8 @@ def lerobot_args(
         f"--log_freq={req.log_freq or preset.log_freq}",
         f"--seed={req.seed}",
     ]
+    if augmented(req, preset):
+        args.append("--dataset.image_transforms.enable=true")
     if req.imagenet:
         args.append("--policy.pretrained_backbone_weights=ResNet18_Weights.IMAGENET1K_V1")
     else:
@@ -179,8 +193,11 @@ def train(req: TrainRequest, echo=print) -> Path:
             **dataset_size(req.dataset),
             "layout": layout,
             "image_size": meta["image_size"],
+            # every scene it learnt from, so an evaluation can keep clear of them
+            "scenarios": merge(dataset_scenarios(req.dataset), req.parent_scenarios),
             "device": device,
             "amp": amp,
+            "augment": augmented(req, preset),
             "command": cmd,
         },
     )

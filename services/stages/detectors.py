@@ -107,10 +107,16 @@ class StageTracker:
     """Feed one TickObservation per tick; read events, `stage`, `label`, `failure`."""
 
     def __init__(
-        self, limits: StageLimits | None = None, kinematics: RobotKinematics | None = None
+        self,
+        limits: StageLimits | None = None,
+        kinematics: RobotKinematics | None = None,
+        start: Stage = Stage.PICK,
     ):
+        """`start` later than Pick: the task is taken over mid-way (a handback), the
+        bottle already in the hand; what the wrist feels then is the payload."""
         self.lim = limits or StageLimits()
         self.kin = kinematics or RobotKinematics()
+        self.start = start
         self.stage: Stage | None = None
         self.confirmed: dict[str, float] = {}
         self.failure: StageEvent | None = None
@@ -144,9 +150,13 @@ class StageTracker:
         out: list[StageEvent] = []
         if self.done:
             return out
-        if self.stage is None:
-            out.append(self._start(Stage.PICK, obs.t))
+        first = self.stage is None
         sig = self._signals(obs)
+        if first:
+            if self.start != Stage.PICK:  # the grasp and payload as they are now
+                self._load_w = sig["f_world"].copy()
+                self._grasp_aperture = sig["aperture"]
+            out.append(self._start(self.start, obs.t))
         fail = self._limits(obs, sig)
         if fail is None:
             step = {Stage.PICK: self._pick, Stage.PRESS: self._press, Stage.PLACE: self._place}

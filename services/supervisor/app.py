@@ -52,7 +52,7 @@ def create_recovery(body: RecoveryCreate, sup: Sup) -> dict:
     if body.case not in CASES:
         raise HTTPException(422, {"error": f"unknown case {body.case!r}", "known": sorted(CASES)})
     try:
-        return sup.create(body.robot_id, body.case, body.checkpoint)
+        return sup.create(body.robot_id, body.case, body.checkpoint, body.from_stage)
     except Conflict as err:
         raise HTTPException(409, str(err)) from None
 

@@ -156,7 +156,9 @@ class Supervisor:
     def case_of(self, doc: dict) -> Case:
         return CASES[doc["case"]]
 
-    def create(self, robot_id: str, case: str, checkpoint: str | None) -> dict:
+    def create(
+        self, robot_id: str, case: str, checkpoint: str | None, from_stage: str = "pick"
+    ) -> dict:
         with self._lock:
             active = self.store.active_for(robot_id)
             if active is not None:
@@ -173,6 +175,8 @@ class Supervisor:
                 "reason": None,
                 "stages": {st.value: {} for st in Stage},
                 "escalation": None,
+                "from_stage": from_stage,
+                "handbacks": [],
                 "events": [],
             }
             self.store.save(doc)
@@ -258,6 +262,18 @@ class Supervisor:
     def handover_accepted(self, doc: dict, operator: str) -> None:
         doc["escalation"]["operator"] = operator
         self.event(doc, RecoveryEventKind.HANDOVER_ACCEPTED, message=f"operator {operator}")
+
+    def handed_back(self, doc: dict, stage: Stage, operator: str) -> None:
+        """The operator handed the task back: the policy goes on from `stage`."""
+        doc["handbacks"].append(
+            {"stage": stage.value, "operator": operator, "at_ns": time.time_ns()}
+        )
+        self.event(
+            doc,
+            RecoveryEventKind.HANDED_BACK,
+            stage,
+            message=f"operator {operator} handed back to the policy at {stage.value}",
+        )
 
     def handover_reissued(self, doc: dict) -> None:
         doc["escalation"]["operator"] = None

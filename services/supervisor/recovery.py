@@ -5,6 +5,9 @@ checks (robot and a policy server alive) -> claim control for the policy -> star
 its control (the robot holds), HandoverRequest with stage and evidence, wait for the
 operator -> resolved_by_operator or failed. Escalation is immediate when the policy
 server's liveliness goes away or its status reports invalid output or an error.
+An operator may also hand the task back ("finish this for me", HandoverResponse
+`handback` with a stage): the supervisor takes control back, restarts the policy and
+its detectors from that stage, and escalates again if they fail again.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 TERMINAL = ("succeeded", "resolved_by_operator", "failed", "cancelled", "interrupted")
+HANDBACK = "handback"  # what _escalate returns when the operator hands the task back
 
 
 class RecoveryRun:
@@ -84,35 +88,44 @@ class RecoveryRun:
         lockstep = sup.wait_robot_clock(rid, 3.0) == ClockMode.LOCKSTEP
         subs = self._subscribe()
         try:
-            claim = ControlRequest(
-                action=ControlAction.CLAIM, client_id=self.policy_id, source=CommandSource.POLICY
-            )
-            reply = query(sup.z, keys.control(rid), claim, ControlReply, timeout=5.0)
-            if not reply.ok:
-                return "failed", f"control claim refused: {reply.reason}"
-            start = PolicyRunRequest(
-                action=PolicyAction.START, robot_id=rid, checkpoint=ckpt, lockstep=lockstep
-            )
-            try:
-                rep = query(
-                    sup.z,
-                    keys.policy_run(rid),
-                    start,
-                    PolicyRunReply,
-                    timeout=sup.s.start_timeout_s,
-                )
-            except QueryError as err:
-                self._release()
-                return "failed", f"policy start failed: {err}"
-            if not rep.ok:
-                self._release()
-                return "failed", f"policy refused to start: {rep.reason}"
-            self._started_ns = time.time_ns()
-            sup.set_state(self.doc, "running")
-            return self._watch(subs)
+            stage = Stage(self.doc.get("from_stage", "pick"))
+            while True:
+                refused = self._start_policy(ckpt, lockstep)
+                if refused is not None:
+                    return "failed", refused
+                sup.set_state(self.doc, "running")
+                outcome = self._watch(subs, stage)
+                if outcome[0] != HANDBACK:
+                    return outcome
+                stage = outcome[1]
         finally:
             for s in subs:
                 s.close()
+
+    def _start_policy(self, ckpt: str, lockstep: bool) -> str | None:
+        """Claim control for the policy and start it; the reason it could not, or None."""
+        sup, rid = self.sup, self.rid
+        claim = ControlRequest(
+            action=ControlAction.CLAIM, client_id=self.policy_id, source=CommandSource.POLICY
+        )
+        reply = query(sup.z, keys.control(rid), claim, ControlReply, timeout=5.0)
+        if not reply.ok:
+            return f"control claim refused: {reply.reason}"
+        start = PolicyRunRequest(
+            action=PolicyAction.START, robot_id=rid, checkpoint=ckpt, lockstep=lockstep
+        )
+        try:
+            rep = query(
+                sup.z, keys.policy_run(rid), start, PolicyRunReply, timeout=sup.s.start_timeout_s
+            )
+        except QueryError as err:
+            self._release()
+            return f"policy start failed: {err}"
+        if not rep.ok:
+            self._release()
+            return f"policy refused to start: {rep.reason}"
+        self._started_ns = time.time_ns()
+        return None
 
     def _subscribe(self) -> list:
         def keep(name):
@@ -129,9 +142,10 @@ class RecoveryRun:
             TypedSubscriber(z, keys.cmd_joints(rid), JointCommand, keep("cmd")),
         ]
 
-    def _watch(self, subs) -> tuple[str, str]:
+    def _watch(self, subs, start: Stage = Stage.PICK) -> tuple:
         sup = self.sup
-        tracker = StageTracker(sup.case_of(self.doc).limits)
+        tracker = StageTracker(sup.case_of(self.doc).limits, start=start)
+        self.joints.drain()  # ticks from before this start are not this run's
         t0: int | None = None
         while True:
             if self.cancelled.is_set():
@@ -173,9 +187,8 @@ class RecoveryRun:
                 return "succeeded", "all stages confirmed"
 
     # ------------------------------------------------------------------ escalation
-    def _escalate(
-        self, stage: Stage, why: str, evidence: dict, t: float | None = None
-    ) -> tuple[str, str]:
+    def _escalate(self, stage: Stage, why: str, evidence: dict, t: float | None = None) -> tuple:
+        """Hand over to an operator; (final state, reason), or (HANDBACK, stage)."""
         sup = self.sup
         if sup.policy_server_alive():
             self._stop_policy()
@@ -224,6 +237,10 @@ class RecoveryRun:
                     watched = sup.watcher.is_alive("operator", self.rid)
                     sup.handover_accepted(self.doc, resp.operator)
                     end = time.monotonic() + sup.s.handover_timeout_s
+                if resp.status == HandoverStatus.HANDBACK and accepted:
+                    back = resp.stage or stage
+                    sup.handed_back(self.doc, back, resp.operator)
+                    return HANDBACK, back
                 if resp.status == HandoverStatus.FINISHED:
                     if resp.outcome == Outcome.SUCCESS:
                         return "resolved_by_operator", f"operator {resp.operator} finished it"

@@ -160,7 +160,11 @@ class TeleopBridge:
         st = self.status
         meta = {}
         if st is not None:
-            meta = {"scenario_seed": st.scenario_seed, "scenario_split": st.scenario_split}
+            meta = {
+                "scenario_seed": st.scenario_seed,
+                "scenario_split": st.scenario_split,
+                "scenario_variation": st.scenario_variation,
+            }
         self.pub_session.put(
             TeleopSession(
                 stamp_ns=self._now_stamp(),

@@ -1,10 +1,17 @@
 """The scripted operator: stands in for the human in the VR headset.
 
-It watches the world through sim truth (the human's eyes), and acts only through
-VrInput on `teleop/{rid}/vr`, so what gets recorded is exactly what a VR session
-produces. Its PnR strategy is the paper's: grasp the lying bottle from above, turn
-it perpendicular to the table edge, press it against the edge until upright in the
-grasp (closed loop on what it sees), place it standing, release, retreat.
+It watches the world through sim truth (the human's eyes) and feels the contacts
+through the wrist wrench, and acts only through VrInput on `teleop/{rid}/vr`, so what
+gets recorded is exactly what a VR session produces. Its PnR strategy is the paper's:
+grasp the lying bottle from above, turn it perpendicular to the table edge, press it
+against the edge until upright in the grasp, place it standing, release, retreat.
+It aligns with the table edge it sees, plans heights with the nominal table of the
+store map (where a person believes the table top is) and times every contact
+decision on the wrench, as a skilled operator watches
+for the contact: the press starts when the bottle meets the table, ends when the
+bottle has turned (the contact's push has died away), and the hand opens in Place
+when the load has moved onto the table. Nothing at a contact waits on a height or
+tilt threshold that the cameras would also show.
 Randomised per episode (speeds, heights, grasp point, place spot, hand tremor),
 seeded. As a handover operator it finishes a task from whatever state it finds.
 
@@ -17,6 +24,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Generator
 from dataclasses import dataclass
 
@@ -33,6 +41,7 @@ from schemas import (
     SimTruth,
     VrButtons,
     VrInput,
+    Wrench,
     keys,
 )
 from services.fabric import TypedPublisher, TypedSubscriber, declare_alive, open_session
@@ -46,6 +55,88 @@ from sim_robot.model.world import TABLE_EDGE_X, TABLE_Z
 log = logging.getLogger(__name__)
 TICK = 0.02
 MISTAKES = ("miss", "drop", "shallow")  # see Style.mistake
+CONTACT_N = 3.0  # a rise of |F| over the resting load that means "touching"
+PRESS_DONE_FRACTION = 0.15  # the press has turned the bottle when its push fell to this
+PRESS_DONE_N = 2.5  # ... or to this, whichever is larger
+PRESS_DRAG_N = 1.5  # the table drags the turning bottle down by more than this ...
+PRESS_SNAP_N = 8.0  # ... and the drag snaps back up by this much: upright on the edge
+
+
+class Tremor:
+    """A hand's sway: a slow, smooth random drift (a random walk pulled back to the
+    rest position, 0.25 s, then smoothed again over 0.15 s).
+
+    Drawn afresh every tick it would be white noise at 50 Hz: 1 mm of that asks the
+    arm for 5 m/s^2 and the wrist feels a held bottle shake by newtons, which no hand
+    and no VR tracker produces; one smoothing still leaves a jerky velocity.
+    """
+
+    TAU_S = 0.25
+    SMOOTH_S = 0.15
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+        self.drift = np.zeros(3)
+        self.offset = np.zeros(3)
+
+    def step(self, sigma: float) -> np.ndarray:
+        a = TICK / self.TAU_S
+        self.drift += -a * self.drift + sigma * np.sqrt(2 * a) * self.rng.normal(0.0, 1.0, 3)
+        self.offset += (TICK / self.SMOOTH_S) * (self.drift - self.offset)
+        return self.offset.copy()
+
+
+class PressFeel:
+    """When the press has turned the bottle upright, from what the wrist feels.
+
+    The push rises as the table edge starts turning the bottle and falls as it comes
+    upright, while the table's reaction swings from lifting the bottle's end to
+    dragging it down. The bottle has turned when its push has died away (below a
+    fraction of its peak), or when that downward drag snaps back up: the end has
+    slipped off the table top and the upright bottle leans on the edge. A push that
+    only grows again (a short can wedged on the edge) is neither: keep pressing.
+    """
+
+    def __init__(self) -> None:
+        self.peak = 0.0
+        self.quiet = 0
+        self.drag = 0.0  # the most the table has pulled the held bottle down (N, < 0)
+
+    def update(self, delta: np.ndarray) -> bool:
+        """`delta`: the force over the load at rest, sensor frame (z along the tool)."""
+        push = float(np.linalg.norm(delta))
+        self.peak = max(self.peak, push)
+        floor = max(PRESS_DONE_FRACTION * self.peak, PRESS_DONE_N)
+        self.quiet = self.quiet + 1 if push < floor else 0
+        self.drag = min(self.drag, float(delta[2]))
+        snapped = self.drag < -PRESS_DRAG_N and delta[2] - self.drag > PRESS_SNAP_N
+        return self.quiet >= 2 or snapped
+
+
+class WristFeel:
+    """What the operator feels at the wrist: |F| over the load at rest (bias, payload)."""
+
+    def __init__(self, history: int = 8):
+        self.samples: deque[np.ndarray] = deque(maxlen=history)
+        self.rest = np.zeros(3)
+
+    def on_wrench(self, msg: Wrench, _key: str) -> None:
+        self.samples.append(np.asarray(msg.force, dtype=float))
+
+    def settle(self) -> None:
+        """Take what it feels now as the load at rest."""
+        if self.samples:
+            self.rest = np.median(np.array(self.samples), axis=0)
+
+    def delta(self) -> np.ndarray:
+        """F - rest of the last two samples (40 Hz), newtons; zero before any sample."""
+        if not self.samples:
+            return np.zeros(3)
+        return np.mean(list(self.samples)[-2:], axis=0) - self.rest
+
+    def excess(self) -> float:
+        """|F - rest|, newtons."""
+        return float(np.linalg.norm(self.delta()))
 
 
 @dataclass
@@ -68,7 +159,7 @@ class Style:
     approach_h: float
     grasp_offset: float
     place_xy: tuple[float, float]
-    tremor: float
+    tremor: float  # m, the hand's slow sway (standard deviation per axis)
     # A deliberate failure, for failed demonstrations (detector tests, negative data):
     # "miss" grasps 6 cm beside the bottle, "drop" opens the hand mid-press, "shallow"
     # stops pressing early and places the still tilted bottle.
@@ -102,6 +193,10 @@ class ScriptedOperator:
         self.sub_status = TypedSubscriber(
             self.z, keys.status(self.rid), RobotStatus, handler="latest"
         )
+        self.feel = WristFeel()
+        self.sub_wrench = TypedSubscriber(
+            self.z, keys.wrench(self.rid), Wrench, self.feel.on_wrench
+        )
         self.pub_handover = TypedPublisher(
             self.z, keys.handover_response(self.rid), HandoverResponse, drop_when_congested=False
         )
@@ -112,6 +207,7 @@ class ScriptedOperator:
             self.z, keys.handover_request(self.rid), HandoverRequest, self._on_handover
         )
         self.rng = np.random.default_rng(settings.seed)
+        self.tremor = Tremor(self.rng)
         self.stop_event = threading.Event()
         self.token = declare_alive(self.z, "operator", self.rid)
         self.last_hand: Hand | None = None
@@ -154,8 +250,13 @@ class ScriptedOperator:
         for _ in range(max(1, int(round(duration / TICK)))):
             yield hand
 
-    def plan(self, hand: Hand, style: Style, start_at: str = "pick") -> Generator:
-        """Yields the hand each tick; returns an Outcome. Reads truth as it goes."""
+    def plan(
+        self, hand: Hand, style: Style, start_at: str = "pick", stop_at: str | None = None
+    ) -> Generator:
+        """Yields the hand each tick; returns an Outcome. Reads truth as it goes.
+
+        `stop_at` (press or place) ends the plan when that stage is about to begin,
+        the bottle in the hand, with SUCCESS: "finish this for me" (a handback)."""
         sp = style.speed
         truth = self.truth()
         bottle = self._bottle(truth)
@@ -184,14 +285,29 @@ class ScriptedOperator:
             yield from self._hold(hand, 0.3)
             if not self._held(self.truth()):
                 return Outcome.FAILURE
+            if stop_at == "press":
+                return Outcome.SUCCESS
             start_at = "press"
         if start_at == "press":
-            px = TABLE_EDGE_X - 0.035
+            # The edge as the eyes place it: alignment against a visible edge is easy;
+            # the table's height is what the eyes cannot judge to a centimetre.
+            edge = truth.scene.table_edge_x if truth.scene is not None else TABLE_EDGE_X
+            px = edge - 0.035
             yield from self._move(hand, [px, 0.0, TABLE_Z + 0.20], 0.0, 1.2 * sp)
-            z = TABLE_Z + kind.radius + 0.03
+            z = TABLE_Z + kind.radius + 0.045  # clear of the table wherever it really is
             yield from self._move(hand, [px, 0.0, z], 0.0, 1.0 * sp)
-            for i in range(80):  # keep pressing until it looks upright
-                if self._bottle(self.truth()).tilt_deg < 8.0:
+            yield from self._hold(hand, 0.2)
+            self.feel.settle()
+            for _ in range(50):  # lower (5 cm/s) until the bottle meets the table
+                if self.feel.excess() > CONTACT_N:
+                    break
+                z -= 0.002
+                yield from self._move(hand, [px, 0.0, z], 0.0, 0.04)
+            else:
+                return Outcome.FAILURE  # 10 cm down and nothing touched
+            turned = PressFeel()
+            for i in range(80):  # press: lower and lean in until the bottle has turned
+                if i >= 4 and turned.update(self.feel.delta()):
                     break
                 if style.mistake == "shallow" and i == 3:
                     break
@@ -200,25 +316,29 @@ class ScriptedOperator:
                     yield from self._hold(hand, 0.5)
                     return Outcome.FAILURE
                 z -= 0.004
-                px = min(px + 0.001, TABLE_EDGE_X - 0.014)  # lean in: short bottles stick
+                px = min(px + 0.001, edge - 0.014)  # lean in: short bottles stick
                 yield from self._move(hand, [px, 0.0, z], 0.0, 0.08)
             yield from self._hold(hand, 0.3)
             failed = self._bottle(self.truth()).tilt_deg > 20.0 or not self._held(self.truth())
             if failed and style.mistake != "shallow":  # shallow goes on to place it anyway
                 return Outcome.FAILURE
+            if stop_at == "place":
+                return Outcome.SUCCESS
             start_at = "place"
         if start_at == "place":
             x, y = style.place_xy
             lift = TABLE_Z + kind.height / 2 + 0.08
+            if hand.pos[2] < TABLE_Z:  # below the edge: back off it first, then lift clear
+                back = [hand.pos[0] - 0.02, hand.pos[1], hand.pos[2]]
+                yield from self._move(hand, back, hand.yaw, 0.4)
             yield from self._move(hand, [hand.pos[0], hand.pos[1], lift], hand.yaw, 1.0 * sp)
             yield from self._move(hand, [x, y, TABLE_Z + kind.height / 2 + 0.06], 0.0, 1.2 * sp)
-            z = TABLE_Z + kind.height / 2 + 0.03
+            z = TABLE_Z + kind.height / 2 + 0.045
             yield from self._move(hand, [x, y, z], 0.0, 0.6 * sp)
-            for _ in range(30):  # lower until the bottom touches the table
-                t = self.truth()
-                if any(
-                    {c.a, c.b} == {"bottle_0", "table"} and c.normal_force > 0.5 for c in t.contacts
-                ):
+            yield from self._hold(hand, 0.2)
+            self.feel.settle()
+            for _ in range(40):  # lower (5 cm/s) until the table takes the load
+                if self.feel.excess() > CONTACT_N:
                     break
                 z -= 0.003
                 yield from self._move(hand, [x, y, z], 0.0, 0.06)
@@ -248,8 +368,7 @@ class ScriptedOperator:
         return got[0]
 
     def _publish(self, hand: Hand, stamp_ns: int, style: Style | None) -> None:
-        tremor = style.tremor if style else 0.0
-        pos = hand.pos + self.rng.normal(0.0, tremor, 3)
+        pos = hand.pos + self.tremor.step(style.tremor if style else 0.0)
         self.pub_vr.put(
             VrInput(
                 stamp_ns=stamp_ns,
@@ -298,8 +417,18 @@ class ScriptedOperator:
             self._publish(h, js.stamp_ns, style)
         return outcome
 
-    def episode(self, style: Style | None = None, start_session: bool = True) -> Outcome:
-        """One teleop session: A to start, the PnR, A (success) or B (failure) to stop."""
+    def reseed(self, seed: int) -> None:
+        """Draw styles and tremor from `seed` from now on (a trial's lead-in repeats)."""
+        self.rng = np.random.default_rng([seed, 77])
+        self.tremor = Tremor(self.rng)
+
+    def episode(
+        self, style: Style | None = None, start_session: bool = True, stop_at: str | None = None
+    ) -> Outcome:
+        """One teleop session: A to start, the PnR, A (success) or B (failure) to stop.
+
+        With `stop_at`, the session ends (A) once the operator has done the stages before
+        it: the bridge lets go of the robot, which holds the bottle for the next owner."""
         style = style or Style.draw(self.rng)
         self.sub_joints.drain()
         hand = self._hand_now()
@@ -309,7 +438,7 @@ class ScriptedOperator:
             if not self._wait_owner(self.s.teleop_id()):
                 raise RuntimeError("the teleop bridge did not get control")
         hand.engage = True
-        outcome = self.drive(self.plan(hand, style), hand, style)
+        outcome = self.drive(self.plan(hand, style, stop_at=stop_at), hand, style)
         hand.engage = False
         if start_session:
             self._press_button(hand, "a" if outcome == Outcome.SUCCESS else "b")
@@ -355,19 +484,28 @@ class ScriptedOperator:
         else:
             start = "pick"
         style = Style.draw(self.rng)
+        order = ("pick", "press", "place")
+        back = self.s.handback_at
+        if back is not None and order.index(start) >= order.index(back):
+            back = None  # already past it: finish the task
         hand.engage = True
-        outcome = self.drive(self.plan(hand, style, start), hand, style)
+        outcome = self.drive(self.plan(hand, style, start, stop_at=back), hand, style)
         hand.engage = False
         self._press_button(hand, "a" if outcome == Outcome.SUCCESS else "b")
+        handback = back is not None and outcome == Outcome.SUCCESS
         self.pub_handover.put(
             HandoverResponse(
                 handover_id=req.handover_id,
                 operator=self.s.operator,
-                status=HandoverStatus.FINISHED,
-                outcome=outcome,
+                status=HandoverStatus.HANDBACK if handback else HandoverStatus.FINISHED,
+                outcome=None if handback else outcome,
+                stage=back if handback else None,
             )
         )
-        log.info("handover %s finished: %s", req.handover_id, outcome)
+        if handback:
+            log.info("handover %s handed back to the policy at %s", req.handover_id, back)
+        else:
+            log.info("handover %s finished: %s", req.handover_id, outcome)
         return outcome
 
     def close(self) -> None:
@@ -377,6 +515,7 @@ class ScriptedOperator:
             self.sub_truth,
             self.sub_joints,
             self.sub_status,
+            self.sub_wrench,
             self.sub_handover,
             self.pub_handover,
         ):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
@@ -28,6 +30,11 @@ class TeleopSettings(ProcessSettings):
         "(a secured router: deploy/zenoh/router.json5), which hands control over on escalation",
     )
     scripted: bool = Field(False, description="also run the scripted operator on standby")
+    handback_at: Literal["press", "place"] | None = Field(
+        None,
+        description="scripted operator: do a handover's task up to this stage, then hand it "
+        "back to the policy ('finish this for me') instead of finishing it",
+    )
     seed: int = 0
 
     def teleop_id(self) -> str:

@@ -103,7 +103,12 @@ def head_cameras_xml(jitter=(0.0,) * 6) -> str:
     return "\n".join(out)
 
 
-def robot_xml(base_x: float = 0.0, base_z: float = 0.75, head_jitter=(0.0,) * 6) -> str:
+def robot_xml(
+    base_x: float = 0.0,
+    base_z: float = 0.75,
+    head_jitter=(0.0,) * 6,
+    gripper_cam_error=(0.0,) * 6,
+) -> str:
     """Worldbody fragment of the robot (the carriage carries the head cameras)."""
     return f"""
 <body name="carriage" pos="{base_x} 0 {base_z}" gravcomp="1">
@@ -143,7 +148,7 @@ def robot_xml(base_x: float = 0.0, base_z: float = 0.75, head_jitter=(0.0,) * 6)
                 <inertial pos="0 0 0.04" mass="0.6" diaginertia="0.001 0.001 0.001"/>
                 <geom type="cylinder" size="0.035 0.03" pos="0 0 0.04" rgba=".85 .85 .88 1"
                       {LINK}/>
-                {gripper_xml()}
+                {gripper_xml(gripper_cam_error)}
               </body>
             </body>
           </body>
@@ -155,7 +160,40 @@ def robot_xml(base_x: float = 0.0, base_z: float = 0.75, head_jitter=(0.0,) * 6)
 """
 
 
-def gripper_xml() -> str:
+GRIPPER_CAM_POS = np.array([0.045, 0.0, 0.075])
+GRIPPER_CAM_AXES = np.array([[0.0, 1.0, 0.0], [0.707, 0.0, 0.707]])  # camera x, y in the gripper
+
+
+def gripper_camera_xml(error=(0.0,) * 6) -> str:
+    """The gripper camera, tilted 45 degrees; `error` = dx dy dz (m), rx ry rz (rad) of its
+    mounting and calibration, about the gripper's axes."""
+    error = np.asarray(error, dtype=float)
+    if not error.any():  # the nominal mounting, written as it always was
+        return (
+            '<camera name="gripper_cam" pos="0.045 0 0.075" xyaxes="0 1 0 0.707 0 0.707" '
+            'fovy="90"/>'
+        )
+    rot = _rotation(error[3:])
+    pos = GRIPPER_CAM_POS + error[:3]
+    axes = GRIPPER_CAM_AXES @ rot.T
+    xy = " ".join(f"{v:.5f}" for v in axes.reshape(6))
+    return (
+        f'<camera name="gripper_cam" pos="{pos[0]:.5f} {pos[1]:.5f} {pos[2]:.5f}" '
+        f'xyaxes="{xy}" fovy="90"/>'
+    )
+
+
+def _rotation(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (Rodrigues)."""
+    angle = float(np.linalg.norm(rotvec))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = rotvec / angle
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
+
+
+def gripper_xml(cam_error=(0.0,) * 6) -> str:
     """Gripper below the F/T sensor; fingers close along the gripper's y axis.
 
     Finger pads are spheres so a held bottle can pivot about the closing axis when
@@ -170,7 +208,7 @@ def gripper_xml() -> str:
   <geom name="palm" type="box" size="0.035 0.075 0.02" pos="0 0 0.045" rgba=".2 .2 .22 1"
         {LINK}/>
   <site name="{TOOL_SITE}" pos="0 0 0.235" size="0.006" rgba="0 0 0 0"/>
-  <camera name="gripper_cam" pos="0.045 0 0.075" xyaxes="0 1 0 0.707 0 0.707" fovy="90"/>
+  {gripper_camera_xml(cam_error)}
   <body name="finger_left" pos="0 0 0.065">
     {_joint("finger_left", "slide", "0 1 0")}
     <inertial pos="0 0.02 0.09" mass="0.08" diaginertia="2e-4 2e-4 1e-5"/>

@@ -1,0 +1,49 @@
+"""`trainer flywheel`: a round of recoveries through the real stack, the operator's
+intervention into the data, a fine-tune and an evaluation; resumed, nothing redone."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tests.conftest import ROOT
+from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
+from trainer.train import dataset_size
+
+
+@pytest.mark.timeout(1200)
+def test_one_flywheel_round_turns_an_escalation_into_data_and_a_new_policy(checkpoint, tmp_path):  # noqa: F811, E501
+    base_ds = checkpoint.parents[3] / "ds"
+    out = tmp_path / "fw"
+    args = [
+        sys.executable, "-m", "trainer", "flywheel", "--checkpoint", str(checkpoint),
+        "--dataset", str(base_ds), "--out", str(out), "--rounds", "1", "--recoveries", "1",
+        "--finetune-steps", "5", "--eval-trials", "1", "--max-sim-s", "2", "--workers", "1",
+    ]  # fmt: skip
+    proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    (rec,) = [json.loads(line) for line in (out / "rounds.jsonl").read_text().splitlines()]
+    assert rec["handover"]["k"] == 1 and rec["handover"]["n"] == 1  # a tiny policy fails
+    assert rec["escalation_stages"]["pick"] == 1 and rec["resolved_by_operator"] == 1
+    assert rec["interventions"] == 1 and rec["added"]["episodes"] == 1
+    assert rec["added"]["frames"] > 100
+    assert rec["trained"]["to_step"] == rec["trained"]["from_step"] + 5
+    assert rec["eval_after"]["trials"] == 1 and rec["eval_before"] is not None
+    assert (out / "flywheel.png").stat().st_size > 5000
+    # the base dataset is untouched; the flywheel's copy has the operator's episode, marked
+    assert dataset_size(out / "dataset")["episodes"] == dataset_size(base_ds)["episodes"] + 1
+    added = json.loads(
+        (out / "dataset" / "meta" / "pnr_episodes.jsonl").read_text().splitlines()[-1]
+    )
+    assert added["source_kind"] == "intervention" and added["scenario_seed"] == 2_000_000
+    run = json.loads((out / "run" / "pnr_train.json").read_text())
+    assert 2_000_000 in run["scenarios"]["trained"]  # its training scenes, for seed checks
+    assert "| 0 | 1/1 (100%) |" in proc.stdout
+
+    again = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert len((out / "rounds.jsonl").read_text().splitlines()) == 1  # resumed: nothing redone
+    assert "recoveries with policy" not in again.stdout
