@@ -15,7 +15,8 @@ The goal (issue 16): free-motion |F| RMS under 1 N while the press stays above 2
 It also checks that the demonstrator's release follows the contact, not a height:
 the release (the first finger-opening command after Press) against the load transfer
 (the held bottle's first touch of the table after Press, by truth), and the tool's
-height at release against the true table height (store variation moves it +-15 mm).
+height at release (less half the bottle's height) against the true table height (store
+variation moves it +-15 mm).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ import numpy as np
 from recorder.align import load_episode
 from services.stages.signals import RobotKinematics
 from sim_robot.judge import StageJudge
+from sim_robot.model.bottles import KINDS
+from sim_robot.model.world import TABLE_EDGE_X
 
 ROBOT = {"finger_left", "finger_right", "robot"}
 
@@ -50,6 +53,13 @@ def _held(truth) -> bool:
 
 def _touches(truth, a: str, b: str) -> bool:
     return any({c.a, c.b} == {a, b} and c.normal_force > 0 for c in truth.contacts)
+
+
+def _over_table(truth) -> bool:
+    """The target is over the table top, well past its front edge (the place spot)."""
+    edge = truth.scene.table_edge_x if truth.scene is not None else TABLE_EDGE_X
+    target = next(o for o in truth.objects if o.name == "bottle_0")
+    return target.position[0] > edge + 0.05
 
 
 def _robot_contact(truth) -> bool:
@@ -87,7 +97,7 @@ def analyse(path: Path) -> dict:
             carried = carried or after_press
         elif held and on_table and not after_press:
             press.append(k)
-        elif held and on_table and carried:
+        elif held and on_table and carried and _over_table(tr):  # not a brush of the edge
             place.append(k)
     fn = np.linalg.norm(f, axis=1)
     out = {
@@ -128,9 +138,13 @@ def release(ep, t0: int, transfer_t: float, press_t: float) -> dict:
     js = ep.joints.values[max(0, int(ep.joints.zoh(ep.commands.stamps[k : k + 1])[0]))]
     tool_z = float(RobotKinematics().update(np.asarray(js.position))[0][2])
     scene = next((tr.scene for tr in ep.truth.values if tr.scene is not None), None)
+    kind = KINDS[next(o.kind for o in ep.truth.values[0].objects if o.name == "bottle_0")]
     return {
         "release_lag_s": float(ct[k] - transfer_t),
         "release_tool_z": tool_z,
+        # where the hand would be, holding a bottle of that kind at its middle, over the
+        # table: what moves with the table when the release waits on the contact
+        "release_tool_z_less_half_height": tool_z - kind.height / 2,
         "table_z": scene.table_z if scene else None,
     }
 
@@ -158,7 +172,11 @@ def summarize(rows: list[dict]) -> dict:
             "p10": float(np.percentile(lag, 10)),
             "p90": float(np.percentile(lag, 90)),
         }
-    pts = [(r["table_z"], r["release_tool_z"]) for r in rows if r.get("table_z") is not None]
+    pts = [
+        (r["table_z"], r["release_tool_z_less_half_height"])
+        for r in rows
+        if r.get("table_z") is not None
+    ]
     if len(pts) >= 3 and np.ptp([p[0] for p in pts]) > 1e-3:
         x, y = np.array(pts).T
         slope = float(np.polyfit(x, y, 1)[0])

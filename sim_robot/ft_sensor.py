@@ -1,8 +1,8 @@
 """The wrist force/torque sensor as a real one reports: filtered, noisy, drifting.
 
 A strain-gauge wrist sensor samples its gauges far faster than it reports and low-pass
-filters them before it does (commercial units offer a choice of cutoffs; Epson's Force
-Guide, for one, defaults to a 10 ms time constant, about 16 Hz). Reading MuJoCo's
+filters them before it does (commercial units let the user set the filter; Epson's
+Force Guide takes a time constant of 2 ms to 5 s, default 10 ms, about 16 Hz). Reading MuJoCo's
 site force at the 40 Hz report rate instead would alias every 500 Hz contact and
 controller transient into the samples. So the sensor here filters the physics signal
 at every 2 ms step with a second-order Butterworth low-pass (15 Hz cutoff, below the
