@@ -95,7 +95,7 @@ def test_a_full_pnr_is_tracked_through_every_stage():
         sc.force[:] = 0.0
         sc.torque[:] = 0.0
 
-    events = run(tr, sc.ticks(0.6, g=grasp, p=press))
+    events = run(tr, sc.ticks(0.6, g=grasp, p=press, d=rise(-0.08)))  # the hand goes down
     assert events == [] and tr.stage == Stage.PRESS  # still pressing
     events = run(tr, sc.ticks(0.8, g=grasp, p=quiet))
     assert [(e.kind, e.stage) for e in events] == [
@@ -103,6 +103,7 @@ def test_a_full_pnr_is_tracked_through_every_stage():
         ("started", Stage.PLACE),
     ]
     assert events[0].evidence["peak_fx_n"] > 20 and events[0].evidence["peak_ty_nm"] > 4
+    assert events[0].evidence["travel_mm"] > 30
 
     def touch(sc):
         sc.force[:] = [0.0, 0.0, 20.0]
@@ -121,6 +122,25 @@ def test_a_full_pnr_is_tracked_through_every_stage():
     assert events[0].evidence["load_transfer"] is True
     assert tr.done and tr.failure is None and tr.label == 3
     assert set(tr.confirmed) == {"pick", "press", "place"}
+
+
+def test_a_press_that_settles_without_going_down_is_not_a_press():
+    """A touch of the edge (or a press given up after a few millimetres) has a transient
+    and then quiet, but the bottle cannot have turned: Press stays open."""
+    tr, sc = StageTracker(), Script()
+    picked(tr, sc)
+
+    def press(sc):
+        sc.force[:] = [-30.0, 0.0, 0.0]
+        sc.torque[:] = [0.0, -6.0, 0.0]
+
+    def quiet(sc):
+        sc.force[:] = 0.0
+        sc.torque[:] = 0.0
+
+    run(tr, sc.ticks(0.3, g=grasp, p=press, d=rise(-0.04)))  # 12 mm down, then it stops
+    events = run(tr, sc.ticks(1.0, g=grasp, p=quiet))
+    assert events == [] and tr.stage == Stage.PRESS and "press" not in tr.confirmed
 
 
 def test_a_grasp_lost_during_press_fails_with_evidence():

@@ -44,6 +44,10 @@ class StageLimits:
     press_force_n: float = 12.0  # wrench beyond the payload weight: contact
     press_torque_nm: float = 2.5  # |Ty| or |Tz| beyond this: contact
     press_contact_s: float = 0.1
+    # Turning a lying bottle upright on the edge takes the hand down several centimetres
+    # while in contact; a press that settles before that (a touch, a shallow press) is not
+    # one, however its transient looks.
+    press_travel_m: float = 0.03
     # The press is done (bottle upright) when the transient has subsided below
     # settle_fraction of its peak (or the quiet floor) for quiet_s, grasp held.
     settle_fraction: float = 0.5
@@ -284,8 +288,10 @@ class StageTracker:
             self._peak_tz = max(self._peak_tz, abs(tz))
         if self._contact(touching, obs.t) and self._contact_t is None:
             self._contact_t = obs.t
+            self._contact_z = float(sig["tool"][2])
         if self._contact_t is None:
             return None
+        self._travel = max(self._travel, self._contact_z - float(sig["tool"][2]))
         frac = lim.settle_fraction
         quiet = (
             rmag < max(lim.quiet_force_n, frac * self._peak_f)
@@ -293,12 +299,13 @@ class StageTracker:
             and abs(tz) < max(lim.quiet_torque_nm, frac * self._peak_tz)
             and sig["held"]
         )
-        if not self._quiet(quiet, obs.t):
+        if not self._quiet(quiet, obs.t) or self._travel < lim.press_travel_m:
             return None
         return self._confirm(
             obs.t,
             self._upright_t,
             contact_s=round(obs.t - self._contact_t, 3),
+            travel_mm=self._travel * 1e3,
             peak_residual_n=self._peak_f,
             peak_fx_n=self._peak_fx,
             peak_ty_nm=self._peak_ty,
@@ -381,6 +388,8 @@ class StageTracker:
         self._closed_empty = False
         self._misses = 0
         self._contact_t: float | None = None
+        self._contact_z = 0.0
+        self._travel = 0.0  # how far the tool went down since the contact began
         self._peak_f = self._peak_fx = self._peak_ty = self._peak_tz = 0.0
         self._release_at: np.ndarray | None = None
         self._released_t: float | None = None
