@@ -184,7 +184,11 @@ class Recorder:
                 self.queue.clear()
             with self.episode_lock:
                 for item in batch:
-                    self._handle(*item)
+                    try:
+                        self._handle(*item)
+                    except Exception as err:  # noqa: BLE001 - one message must not stop it
+                        self.rejected += 1
+                        log.warning("could not record a message on %s: %s", item[0], err)
                 if self.episode is not None and time.monotonic() - last_flush >= self.s.flush_s:
                     try:
                         self.episode.writer.flush()

@@ -14,7 +14,16 @@ import time
 from enum import StrEnum
 from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, NonNegativeInt, PlainSerializer
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    PlainSerializer,
+    model_validator,
+)
+
+from schemas.images import image_problem
 
 JOINT_NAMES: tuple[str, ...] = (
     "rail",
@@ -34,7 +43,21 @@ KiB = 1024
 MiB = 1024 * KiB
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
-Quat = Annotated[list[float], Field(min_length=4, max_length=4, description="w, x, y, z")]
+
+
+def _unit_quaternion(q: list[float]) -> list[float]:
+    """A rotation: a zero (or wild) quaternion would turn into NaN downstream."""
+    norm = sum(v * v for v in q) ** 0.5
+    if not 0.5 <= norm <= 2.0:
+        raise ValueError(f"orientation must be a unit quaternion (w, x, y, z), |q| = {norm:.3g}")
+    return q
+
+
+Quat = Annotated[
+    list[float],
+    Field(min_length=4, max_length=4, description="w, x, y, z (unit; |q| in 0.5..2 accepted)"),
+    AfterValidator(_unit_quaternion),
+]
 JointVector = Annotated[list[float], Field(min_length=N_JOINTS, max_length=N_JOINTS)]
 Unit = Annotated[float, Field(ge=0.0, le=1.0)]
 Name = Annotated[str, Field(min_length=1, max_length=128)]
@@ -43,6 +66,9 @@ Base64Bytes = Annotated[
     bytes, PlainSerializer(lambda b: base64.b64encode(b).decode("ascii"), when_used="json")
 ]
 Evidence = dict[Name, float | int | bool | str | None]
+# Counters, sequence numbers and nanosecond stamps: what int64 holds (MCAP's stamps are
+# u64, numpy and most tools int64); a stamp of 10^30 would stop a recorder mid-episode.
+NonNegativeInt = Annotated[int, Field(ge=0, lt=2**63)]
 
 
 def now_ns() -> int:
@@ -186,7 +212,7 @@ class Wrench(Stamped):
 
 class Time(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    sec: NonNegativeInt
+    sec: Annotated[int, Field(ge=0, le=2**63 // 1_000_000_000)]
     nsec: Annotated[int, Field(ge=0, lt=1_000_000_000)]
 
     @classmethod
@@ -210,6 +236,13 @@ class CompressedImage(Message):
     frame_id: Name
     format: Literal["jpeg", "png"] = "jpeg"
     data: Base64Bytes
+
+    @model_validator(mode="after")
+    def _sized_like_a_camera(self) -> CompressedImage:
+        problem = image_problem(self.data, self.format)
+        if problem is not None:
+            raise ValueError(problem)
+        return self
 
     @property
     def stamp_ns(self) -> int:

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
-RobotId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_\-]+$")]
+from schemas.keys import check_id
+
+# the one rule for robot ids: what may become a Zenoh key chunk (schemas.keys.check_id)
+RobotId = Annotated[str, Field(min_length=1, max_length=64), AfterValidator(check_id)]
 
 
 class RecoveryCreate(BaseModel):

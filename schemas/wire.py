@@ -14,10 +14,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, NonNegativeInt, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from schemas.codec import DecodeError, decode, encode
-from schemas.messages import CompressedImage, Message, Name, Time
+from schemas.images import image_problem
+from schemas.messages import CompressedImage, Message, Name, NonNegativeInt, Time
 
 M = TypeVar("M", bound=Message)
 
@@ -66,6 +67,9 @@ def from_wire(model: type[M], payload: bytes, attachment: bytes | None = None) -
         raise DecodeError(model, "invalid", f"image header: {err.errors()[0]['msg']}") from None
     if not payload.startswith(_MAGIC[header.format]):
         raise DecodeError(model, "invalid", f"payload is not a {header.format} image")
+    problem = image_problem(payload, header.format)
+    if problem is not None:
+        raise DecodeError(model, "invalid", problem)
     return CompressedImage.model_construct(  # type: ignore[return-value]
         seq=header.seq,
         timestamp=header.timestamp,

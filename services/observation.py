@@ -9,6 +9,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from schemas.images import image_problem, jpeg_size
+
 WRENCH_NAMES = ("force_x", "force_y", "force_z", "torque_x", "torque_y", "torque_z")
 
 
@@ -30,42 +32,29 @@ def state_vector(layout: str, joints, force, torque) -> tuple[np.ndarray, np.nda
 def decode_image(data: bytes, size: tuple[int, int]) -> np.ndarray:
     """JPEG -> RGB uint8 at (h, w). The head panorama is squeezed to 4:3, as the paper does.
 
-    libjpeg decodes at 1/2, 1/4 or 1/8 scale for a fraction of the cost, so a small
-    target is decoded at the smallest scale that still covers it, then resized.
+    The frame header is read first (schemas.images); an image without one, or larger
+    than a camera gives, is refused (ImageError) without decoding. libjpeg decodes at
+    1/2, 1/4 or 1/8 scale for a fraction of the cost, so a small target is decoded at
+    the smallest scale that still covers it, then resized.
     """
     h, w = size
+    problem = image_problem(data, "jpeg")
+    if problem is not None:
+        raise ImageError(problem)
+    src = jpeg_size(data)
     buf = np.frombuffer(data, np.uint8)
     flag = cv2.IMREAD_COLOR
-    src = jpeg_size(data)
-    if src is not None:
-        for factor, reduced in (
-            (8, cv2.IMREAD_REDUCED_COLOR_8),
-            (4, cv2.IMREAD_REDUCED_COLOR_4),
-            (2, cv2.IMREAD_REDUCED_COLOR_2),
-        ):
-            if src[0] // factor >= h and src[1] // factor >= w:
-                flag = reduced
-                break
+    for factor, reduced in (
+        (8, cv2.IMREAD_REDUCED_COLOR_8),
+        (4, cv2.IMREAD_REDUCED_COLOR_4),
+        (2, cv2.IMREAD_REDUCED_COLOR_2),
+    ):
+        if src[0] // factor >= h and src[1] // factor >= w:
+            flag = reduced
+            break
     img = cv2.imdecode(buf, flag)
     if img is None:
         raise ImageError("an image does not decode")
     if img.shape[:2] != (h, w):
         img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def jpeg_size(data: bytes) -> tuple[int, int] | None:
-    """(height, width) from a JPEG's frame header, without decoding; None if not found."""
-    i = 2
-    n = len(data)
-    while i + 9 < n:
-        if data[i] != 0xFF:
-            return None
-        marker = data[i + 1]
-        length = int.from_bytes(data[i + 2 : i + 4], "big")
-        if marker in (0xC0, 0xC1, 0xC2):
-            return int.from_bytes(data[i + 5 : i + 7], "big"), int.from_bytes(
-                data[i + 7 : i + 9], "big"
-            )
-        i += 2 + length
-    return None

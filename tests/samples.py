@@ -27,7 +27,7 @@ def all_messages() -> list[s.Message]:
     return [
         s.JointState(position=J, velocity=J, effort=J, tick=7),
         s.Wrench(force=[1.0, -2.0, 4.9], torque=[0.1, 0.2, -0.3]),
-        s.CompressedImage.make(1_700_000_000_123_456_789, "gripper_cam", b"\xff\xd8\xff\xe0jpeg"),
+        s.CompressedImage.make(1_700_000_000_123_456_789, "gripper_cam", jpeg_bytes(8, 8)),
         s.JointCommand(position=J, source=s.CommandSource.POLICY, sender="policy-server-1", tick=7),
         s.RobotStatus(
             robot_id="ghost-01",

@@ -61,13 +61,16 @@ def test_round_trip_and_schema(msg: s.Message):
 
 
 def test_image_is_foxglove_compressed_image():
-    img = s.CompressedImage.make(1_500_000_000_000_000_123, "head", bytes(range(256)))
+    from tests.samples import jpeg_bytes
+
+    jpeg = jpeg_bytes(8, 8)
+    img = s.CompressedImage.make(1_500_000_000_000_000_123, "head", jpeg)
     wire = json.loads(s.encode(img))
     assert set(wire) >= {"timestamp", "frame_id", "format", "data"}
     assert wire["timestamp"] == {"sec": 1_500_000_000, "nsec": 123}
     import base64
 
-    assert base64.b64decode(wire["data"], validate=True) == bytes(range(256))  # standard b64
+    assert base64.b64decode(wire["data"], validate=True) == jpeg  # standard b64
     assert s.schema_name(s.CompressedImage) == "foxglove.CompressedImage"
     assert s.json_schema(s.CompressedImage)["properties"]["data"]["contentEncoding"] == "base64"
     assert img.stamp_ns == 1_500_000_000_000_000_123
@@ -171,11 +174,49 @@ def test_joint_command_round_trips(pos, source, sender):
 
 
 @settings(max_examples=100, deadline=None)
-@given(data=st.binary(max_size=4096), stamp=st.integers(0, 2**63 - 1))
-def test_image_round_trips(data, stamp):
+@given(tail=st.binary(max_size=4096), stamp=st.integers(0, 2**63 - 1))
+def test_image_round_trips(tail, stamp):
+    from tests.samples import jpeg_bytes
+
+    data = jpeg_bytes(8, 8) + tail  # bytes after the image's end are the image's business
     msg = s.CompressedImage.make(stamp, "gripper", data)
     back = s.decode(s.CompressedImage, s.encode(msg))
     assert back.data == data and back.stamp_ns == stamp
+
+
+def _jpeg_bomb(side: int = 12000) -> bytes:
+    """A 632-byte JPEG whose frame header declares side x side pixels, behind a legal
+    0xFF fill byte (which the old header walk took for the end of the headers)."""
+    from tests.samples import jpeg_bytes
+
+    small = jpeg_bytes(8, 8)
+    i = small.index(b"\xff\xc0")
+    size = side.to_bytes(2, "big") * 2
+    return small[:i] + b"\xff" + small[i : i + 5] + size + small[i + 9 :]
+
+
+def test_an_image_that_declares_too_many_pixels_is_refused_before_decoding():
+    import base64
+
+    from schemas.images import image_problem, jpeg_size, png_size
+    from schemas.wire import ImageHeader
+    from services.observation import ImageError, decode_image
+
+    bomb = _jpeg_bomb()
+    assert jpeg_size(bomb) == (12000, 12000)
+    assert "12000x12000 image is refused" in image_problem(bomb, "jpeg")
+    header = ImageHeader(timestamp=s.Time(sec=1, nsec=0), frame_id="gripper", format="jpeg")
+    with pytest.raises(s.DecodeError, match="refused"):  # the binary wire path
+        s.from_wire(s.CompressedImage, bomb, header.model_dump_json().encode())
+    doc = json.loads(s.encode(s.CompressedImage.make(5, "gripper", _jpeg_bomb(64))))
+    doc["data"] = base64.b64encode(bomb).decode()
+    with pytest.raises(s.DecodeError, match="refused"):  # the JSON path
+        s.decode(s.CompressedImage, json.dumps(doc).encode())
+    with pytest.raises(ImageError, match="refused"):  # and the decoder itself
+        decode_image(bomb, (96, 128))
+    with pytest.raises(ImageError, match="size header"):
+        decode_image(b"\xff\xd8\xff\xd9", (96, 128))
+    assert png_size(b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR" + (3).to_bytes(4, "big") * 2) == (3, 3)
 
 
 def test_keys_are_functions_of_the_robot_id():

@@ -53,6 +53,12 @@ def test_mutations_need_the_token_and_cases_are_a_registry(api):
     assert r.status_code == 422 and r.json()["detail"]["known"] == ["fallen_bottle"]
     r = client.post("/v1/recoveries", json={**body, "robot_id": "bad id!"}, headers=AUTH)
     assert r.status_code == 422
+    r = client.post("/v1/recoveries", json={**body, "robot_id": "-x"}, headers=AUTH)
+    assert r.status_code == 422 and "invalid id" in r.text  # the key rule, not a 500 later
+    odd_header = {"Authorization": "Bearer tökén".encode()}
+    odd = client.post("/v1/recoveries", json=body, headers=odd_header)
+    assert odd.status_code == 401  # a non-ASCII token is just a wrong token
+    assert client.get("/v1/recoveries").json() == []  # nothing was saved for any of these
     r = client.post("/v1/recoveries", json={**body, "from_stage": "juggle"}, headers=AUTH)
     assert r.status_code == 422 and "from_stage" in r.text  # press or place ("finish this")
     assert client.post("/v1/recoveries/nope/cancel", headers=AUTH).status_code == 404

@@ -58,6 +58,7 @@ class RobotRunner:
         self.schedule = ActionSchedule(settings.ensemble_coeff)
         self.latencies: deque[float] = deque(maxlen=200)
         self.chunks = self.commands_sent = self.late_ticks = self.invalid = 0
+        self.tick_errors = 0
         self._invalid_run = 0
         self._lock = threading.Lock()
         self._joints: JointState | None = None
@@ -201,30 +202,39 @@ class RobotRunner:
                 continue
             if self.state != PolicyState.RUNNING:
                 continue
-            tick = js.tick if js.tick is not None else 0
-            if self.lockstep and self._due(tick):
-                self._infer(tick)
-            with self._lock:
-                action = self.schedule.action(tick)
-            if action is None:
-                self.late_ticks += 1
-                action = (
-                    self._last_target if self._last_target is not None else np.asarray(js.position)
-                )
-            self._wake.set()
-            self._last_target = action
-            cmd = JointCommand(
-                stamp_ns=js.stamp_ns,  # answers this tick: same clock as the robot
-                position=[float(v) for v in action],
-                source=CommandSource.POLICY,
-                sender=self.sender,
-                tick=js.tick,
-            )
-            with self._pub_lock:
-                if self._closed:
+            try:
+                if not self._answer(js):
                     return
-                self.pub_cmd.put(cmd)
-            self.commands_sent += 1
+            except Exception as err:  # noqa: BLE001 - a bad tick must not kill the thread
+                self.tick_errors += 1
+                if self.tick_errors <= 20 or self.tick_errors % 500 == 0:
+                    log.warning("tick %s on %s not answered: %s", js.tick, self.rid, err)
+
+    def _answer(self, js: JointState) -> bool:
+        """Command tick `js`; False once the runner is closed."""
+        tick = js.tick if js.tick is not None else 0
+        if self.lockstep and self._due(tick):
+            self._infer(tick)
+        with self._lock:
+            action = self.schedule.action(tick)
+        if action is None:
+            self.late_ticks += 1
+            action = self._last_target if self._last_target is not None else np.asarray(js.position)
+        self._wake.set()
+        self._last_target = action
+        cmd = JointCommand(
+            stamp_ns=js.stamp_ns,  # answers this tick: same clock as the robot
+            position=[float(v) for v in action],
+            source=CommandSource.POLICY,
+            sender=self.sender,
+            tick=js.tick,
+        )
+        with self._pub_lock:
+            if self._closed:
+                return False
+            self.pub_cmd.put(cmd)
+        self.commands_sent += 1
+        return True
 
     # ------------------------------------------------------------------ status
     def _fail(self, why: str) -> None:

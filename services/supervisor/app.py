@@ -30,7 +30,8 @@ def require_token(request: Request, authorization: Annotated[str | None, Header(
     token = request.app.state.token
     if authorization is None or not authorization.startswith("Bearer "):
         raise HTTPException(401, "missing bearer token (Authorization: Bearer <PNR_API_TOKEN>)")
-    if not secrets.compare_digest(authorization.removeprefix("Bearer ").strip(), token):
+    given = authorization.removeprefix("Bearer ").strip().encode("utf-8", "surrogateescape")
+    if not secrets.compare_digest(given, token.encode()):  # bytes: any header compares
         raise HTTPException(401, "invalid token")
 
 

@@ -99,6 +99,7 @@ class TeleopBridge:
         self._buttons = {"a": False, "b": False, "menu": False}
         self._owner: str | None = None
         self.commands_sent = 0
+        self.tick_errors = 0  # ticks a failure left unanswered (the robot holds)
         z = self.z = open_session(settings.zenoh)
         self.pub_cmd = TypedPublisher(
             z,
@@ -217,7 +218,12 @@ class TeleopBridge:
             if self._owner != self.client_id:
                 self.q_cmd = None
                 continue
-            self.pub_cmd.put(self.command_for(js))
+            try:
+                self.pub_cmd.put(self.command_for(js))
+            except Exception as err:  # noqa: BLE001 - one bad tick must not stop the bridge
+                self.tick_errors += 1
+                if self.tick_errors <= 20 or self.tick_errors % 500 == 0:
+                    log.warning("tick %s not answered (%d): %s", js.tick, self.tick_errors, err)
 
     def _vr_for(self, js: JointState) -> VrInput | None:
         lockstep = self.status is not None and self.status.clock == "lockstep"
