@@ -142,10 +142,11 @@ def _short(v) -> str:
     return f"{v:.3g}" if isinstance(v, float) else str(v)[:40]
 
 
-def follow(base: str, rid: str, console: Console, timeout_s: float) -> None:
+def follow(base: str, rid: str, console: Console, timeout_s: float, token: str) -> None:
     """Print the recovery's events as the supervisor streams them (SSE)."""
     t0 = time.monotonic()
-    with httpx.stream("GET", f"{base}/v1/recoveries/{rid}/events", timeout=timeout_s) as r:
+    url = f"{base}/v1/recoveries/{rid}/events"
+    with httpx.stream("GET", url, timeout=timeout_s, headers=bearer(token)) as r:
         for line in r.iter_lines():
             if line.startswith("data: "):
                 ev = json.loads(line[6:])
@@ -203,11 +204,11 @@ def run_demo(opts: DemoOptions, console: Console) -> int:
     try:
         launcher.start(ready_timeout_s=180)
         wait_http(base, 30)
-        wait_robot(base, "ghost-01", 30)
+        wait_robot(base, "ghost-01", 30, token)
         r = httpx.post(
             f"{base}/v1/recoveries",
             json={"robot_id": "ghost-01", "case": "fallen_bottle", "checkpoint": str(ckpt)},
-            headers={"Authorization": f"Bearer {token}"},
+            headers=bearer(token),
             timeout=10,
         )
         if r.status_code != 202:
@@ -215,8 +216,8 @@ def run_demo(opts: DemoOptions, console: Console) -> int:
             return 1
         rid = r.json()["id"]
         console.print(f"POST /v1/recoveries -> 202, recovery {rid}; its events:")
-        follow(base, rid, console, opts.timeout_s)
-        doc = httpx.get(f"{base}/v1/recoveries/{rid}", timeout=10).json()
+        follow(base, rid, console, opts.timeout_s, token)
+        doc = httpx.get(f"{base}/v1/recoveries/{rid}", timeout=10, headers=bearer(token)).json()
         time.sleep(3.0)  # the judge wants the bottle standing 2 s; the recorder closes files
     finally:
         launcher.stop()
@@ -294,10 +295,14 @@ def wait_http(base: str, timeout_s: float) -> None:
     raise TimeoutError(f"supervisor not ready at {base}")
 
 
-def wait_robot(base: str, rid: str, timeout_s: float) -> None:
+def bearer(token: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+def wait_robot(base: str, rid: str, timeout_s: float, token: str) -> None:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        robots = httpx.get(f"{base}/v1/robots", timeout=2).json()
+        robots = httpx.get(f"{base}/v1/robots", timeout=2, headers=bearer(token)).json()
         if any(r["robot_id"] == rid and r["alive"] and r.get("clock") for r in robots):
             return
         time.sleep(0.3)

@@ -223,7 +223,11 @@ def test_compose_services_recover_on_the_secured_router(secured_stack):
         end = time.monotonic() + 240
         doc = {}
         while time.monotonic() < end:
-            doc = httpx.get(f"{base}/v1/recoveries/{rid}", timeout=5).json()
+            doc = httpx.get(
+                f"{base}/v1/recoveries/{rid}",
+                timeout=5,
+                headers={"Authorization": f"Bearer {token}"},
+            ).json()
             if doc["state"] in ("succeeded", "resolved_by_operator", "failed"):
                 break
             time.sleep(0.5)

@@ -96,7 +96,8 @@ def test_deploy_up_restarts_a_killed_robot_and_stops_on_ctrl_c(tmp_path):
         sim_pid = int(m.group(1))
         _read_until(proc, "stack up", 180, seen)
         base = f"http://127.0.0.1:{port}"
-        robots = httpx.get(f"{base}/v1/robots", timeout=30).json()  # a loaded CI box is slow
+        auth = {"Authorization": "Bearer t"}
+        robots = httpx.get(f"{base}/v1/robots", timeout=30, headers=auth).json()  # a slow CI box
         assert any(r["robot_id"] == "ghost-01" for r in robots), robots
 
         os.kill(sim_pid, signal.SIGKILL)
@@ -104,7 +105,7 @@ def test_deploy_up_restarts_a_killed_robot_and_stops_on_ctrl_c(tmp_path):
         _read_until(proc, r"sim_robot:ghost-01: ready", 120, seen)
         end = time.monotonic() + 20
         while time.monotonic() < end:
-            robots = httpx.get(f"{base}/v1/robots", timeout=5).json()
+            robots = httpx.get(f"{base}/v1/robots", timeout=5, headers=auth).json()
             if any(r["robot_id"] == "ghost-01" and r["alive"] for r in robots):
                 break
             time.sleep(0.3)

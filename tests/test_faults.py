@@ -60,7 +60,7 @@ class Stack:
 
     def robot(self) -> dict:
         try:
-            robots = httpx.get(f"{self.base}/v1/robots", timeout=3).json()
+            robots = httpx.get(f"{self.base}/v1/robots", timeout=3, headers=AUTH).json()
         except httpx.HTTPError:
             return {}
         return next((r for r in robots if r["robot_id"] == RID), {})
@@ -88,7 +88,7 @@ class Stack:
         )
 
     def recovery(self, rid: str) -> dict:
-        return httpx.get(f"{self.base}/v1/recoveries/{rid}", timeout=5).json()
+        return httpx.get(f"{self.base}/v1/recoveries/{rid}", timeout=5, headers=AUTH).json()
 
     def until_state(self, rid: str, states, timeout: float) -> dict:
         doc = {}
@@ -164,7 +164,7 @@ def test_a_flood_of_malformed_messages_on_every_key_is_rejected_and_counted(stac
         before = joints.recv(timeout=3)
         assert before is not None  # still publishing
         assert httpx.get(f"{stack.base}/healthz", timeout=5).status_code == 200
-        metrics = httpx.get(f"{stack.base}/metrics", timeout=5).text
+        metrics = httpx.get(f"{stack.base}/metrics", timeout=5, headers=AUTH).text
         counts = [
             float(v) for v in re.findall(r'pnr_rejected_messages\{key="[^"]+"\} (\S+)', metrics)
         ]

@@ -25,6 +25,7 @@ from tests.samples import all_messages, jpeg_bytes
 from tests.test_schemas import _jpeg_bomb
 
 RID = "ghost-01"
+AUTH = {"Authorization": "Bearer fuzz"}
 
 
 def crafted(model: type[s.Message], sample: s.Message) -> list[bytes]:
@@ -111,7 +112,7 @@ def test_no_payload_on_any_key_stops_a_service(router, session, tmp_path, monkey
         for name, proc in procs.items():
             assert proc.poll() is None, f"{name} died (exit {proc.returncode})"
         assert httpx.get(f"{base}/readyz", timeout=5).status_code == 200
-        metrics = httpx.get(f"{base}/metrics", timeout=5).text
+        metrics = httpx.get(f"{base}/metrics", timeout=5, headers=AUTH).text
         rejected = [
             float(line.rsplit(" ", 1)[1])
             for line in metrics.splitlines()

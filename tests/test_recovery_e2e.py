@@ -92,7 +92,7 @@ def wait_state(base: str, rid: str, states, timeout: float) -> dict:
     end = time.monotonic() + timeout
     doc = {}
     while time.monotonic() < end:
-        doc = httpx.get(f"{base}/v1/recoveries/{rid}", timeout=5).json()
+        doc = httpx.get(f"{base}/v1/recoveries/{rid}", timeout=5, headers=AUTH).json()
         if doc["state"] in states:
             return doc
         time.sleep(0.2)

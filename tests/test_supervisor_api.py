@@ -8,6 +8,7 @@ import pytest
 import schemathesis
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from services.fabric import ZenohSettings, declare_alive
 from services.supervisor.app import create_app
@@ -36,7 +37,7 @@ def api(router, tmp_path):
 def wait_state(client, rid: str, states: tuple[str, ...], timeout: float = 10.0) -> dict:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        doc = client.get(f"/v1/recoveries/{rid}").json()
+        doc = client.get(f"/v1/recoveries/{rid}", headers=AUTH).json()
         if doc["state"] in states:
             return doc
         time.sleep(0.05)
@@ -58,14 +59,14 @@ def test_mutations_need_the_token_and_cases_are_a_registry(api):
     odd_header = {"Authorization": "Bearer tökén".encode()}
     odd = client.post("/v1/recoveries", json=body, headers=odd_header)
     assert odd.status_code == 401  # a non-ASCII token is just a wrong token
-    assert client.get("/v1/recoveries").json() == []  # nothing was saved for any of these
+    assert client.get("/v1/recoveries", headers=AUTH).json() == []  # nothing saved for these
     r = client.post("/v1/recoveries", json={**body, "from_stage": "juggle"}, headers=AUTH)
     assert r.status_code == 422 and "from_stage" in r.text  # press or place ("finish this")
     assert client.post("/v1/recoveries/nope/cancel", headers=AUTH).status_code == 404
-    assert client.get("/v1/recoveries/nope").status_code == 404
+    assert client.get("/v1/recoveries/nope", headers=AUTH).status_code == 404
     assert client.get("/healthz").json() == {"status": "ok"}
     assert client.get("/readyz").status_code == 200
-    assert "/v1/recoveries" in client.get("/openapi.json").json()["paths"]
+    assert "/v1/recoveries" in client.get("/openapi.json", headers=AUTH).json()["paths"]
 
 
 def test_a_recovery_on_a_dead_robot_fails_with_the_reason(api):
@@ -80,13 +81,63 @@ def test_a_recovery_on_a_dead_robot_fails_with_the_reason(api):
     assert doc["from_stage"] == "pick" and doc["handbacks"] == []
     kinds = [e["kind"] for e in doc["events"]]
     assert kinds == ["created", "finished"]
-    stream = client.get(f"/v1/recoveries/{rid}/events")
+    stream = client.get(f"/v1/recoveries/{rid}/events", headers=AUTH)
     assert stream.status_code == 200 and stream.text.count("event: ") == 2
     assert "event: finished" in stream.text
-    assert [d["id"] for d in client.get("/v1/recoveries").json()] == [rid]
-    metrics = client.get("/metrics").text
+    assert [d["id"] for d in client.get("/v1/recoveries", headers=AUTH).json()] == [rid]
+    metrics = client.get("/metrics", headers=AUTH).text
     assert "pnr_recoveries_created_total 1.0" in metrics
     assert 'pnr_recoveries_finished_total{state="failed"} 1.0' in metrics
+
+
+def test_reads_need_a_token_bodies_are_capped_and_so_are_event_streams(router, session, tmp_path):
+    s = SupervisorSettings(
+        db_path=tmp_path / "s.sqlite",
+        zenoh=ZenohSettings(connect=[router]),
+        policy_wait_s=4.0,
+        max_event_streams=2,
+    )
+    sup = Supervisor(s)
+    sup.start()
+    alive = declare_alive(session, "sim_robot", "ghost-03")  # alive, no policy server: waits
+    read = {"Authorization": "Bearer read-only"}
+    try:
+        with TestClient(create_app(sup, TOKEN, read_token="read-only")) as client:
+            for path in ("/v1/recoveries", "/v1/robots", "/metrics", "/openapi.json", "/docs"):
+                assert client.get(path).status_code == 401, path
+                assert client.get(path, headers=read).status_code == 200, path
+            assert client.get("/healthz").status_code == 200  # probes stay open
+            body = {"robot_id": "ghost-03", "case": "fallen_bottle", "checkpoint": "/x"}
+            assert client.post("/v1/recoveries", json=body, headers=read).status_code == 401
+            huge = b'{"robot_id": "' + b"x" * (30 * 1024 * 1024) + b'"}'
+            r = client.post(
+                "/v1/recoveries", content=huge, headers={"Content-Type": "application/json"}
+            )
+            assert r.status_code == 413  # before the token is even looked at
+            chunked = client.post(
+                "/v1/recoveries",
+                content=iter([b"{" + b" " * 40_000] * 3),  # no Content-Length: counted
+                headers={**AUTH, "Content-Type": "application/json"},
+            )
+            assert chunked.status_code == 413
+            time.sleep(0.3)
+            rid = client.post("/v1/recoveries", json=body, headers=AUTH).json()["id"]
+            url = f"/v1/recoveries/{rid}/events"
+            with (
+                client.stream("GET", url, headers=read) as one,
+                client.stream("GET", url, headers=read) as two,
+            ):
+                assert one.status_code == two.status_code == 200
+                third = client.get(url, headers=read)
+                assert third.status_code == 503 and "limit" in third.text
+                assert client.get("/v1/robots", headers=read).status_code == 200  # still serving
+            end = time.monotonic() + 10  # a slot is given back when its stream ends
+            while client.app.state.streams and time.monotonic() < end:
+                time.sleep(0.05)
+            assert client.get(url, headers=read).status_code == 200  # freed again
+    finally:
+        alive.undeclare()
+        sup.close()
 
 
 def test_one_active_recovery_per_robot_and_a_restart_interrupts_it(api, session, router, tmp_path):
@@ -94,7 +145,7 @@ def test_one_active_recovery_per_robot_and_a_restart_interrupts_it(api, session,
     token = declare_alive(session, "sim_robot", "ghost-07")  # alive, but no policy server
     try:
         time.sleep(0.3)
-        robots = {r["robot_id"]: r for r in client.get("/v1/robots").json()}
+        robots = {r["robot_id"]: r for r in client.get("/v1/robots", headers=AUTH).json()}
         assert robots["ghost-07"]["alive"]
         body = {"robot_id": "ghost-07", "case": "fallen_bottle", "checkpoint": "/x"}
         first = client.post("/v1/recoveries", json=body, headers=AUTH)
@@ -115,18 +166,47 @@ def test_one_active_recovery_per_robot_and_a_restart_interrupts_it(api, session,
         other.close()
 
 
+def test_a_stuck_record_can_be_cancelled_and_frees_its_robot(api):
+    client, sup = api
+    stuck = {"id": "r-stuck", "robot_id": "ghost-05", "case": "fallen_bottle", "state": "pending",
+             "checkpoint": None, "created_ns": 1, "updated_ns": 1, "reason": None,
+             "stages": {}, "escalation": None, "events": []}  # fmt: skip
+    sup.store.save(stuck)  # as a crash between saving and starting would leave it
+    body = {"robot_id": "ghost-05", "case": "fallen_bottle"}
+    assert client.post("/v1/recoveries", json=body, headers=AUTH).status_code == 409
+    doc = client.post("/v1/recoveries/r-stuck/cancel", headers=AUTH).json()
+    assert doc["state"] == "cancelled" and "no run" in doc["reason"]
+    assert client.post("/v1/recoveries", json=body, headers=AUTH).status_code == 202
+
+
 def test_no_request_makes_a_server_error(api):
     """schemathesis: generated requests for every operation in the OpenAPI spec."""
     client, _ = api
-    schema = schemathesis.openapi.from_asgi("/openapi.json", client.app)
+    schema = schemathesis.openapi.from_dict(client.app.openapi())
+    schema.app = client.app
     operations = [result.ok() for result in schema.get_all_operations()]
     assert len(operations) >= 9
     for op in operations:
 
-        @given(case=op.as_strategy())
-        @settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
-        def check(case):
-            response = case.call(headers=AUTH)
-            assert response.status_code < 500, (case.method, case.path, response.text)
+        @given(case=op.as_strategy(), auth=st.sampled_from(ODD_AUTH))
+        @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck))
+        def check(case, auth):
+            response = case.call(headers=auth)
+            assert response.status_code < 500, (case.method, case.path, auth, response.text)
+            if auth is not AUTH and case.path not in ("/healthz", "/readyz"):
+                assert response.status_code in (401, 404, 405, 413, 422), response.status_code
 
         check()
+
+
+# the good token, and headers a client, a proxy or an attacker might send instead
+ODD_AUTH = [
+    AUTH,
+    {"Authorization": "Bearer"},
+    {"Authorization": "Basic dXNlcjpwYXNz"},
+    {"Authorization": f"bearer {TOKEN}"},
+    {"Authorization": f"Bearer {TOKEN} extra"},
+    {"Authorization": "Bearer " + "x" * 5000},
+    {"Authorization": "Bearer \t\t"},
+    {},
+]  # (non-ASCII tokens: test_mutations_need_the_token..., sent as bytes)

@@ -175,7 +175,7 @@ def run_recoveries(
     try:
         launcher.start(ready_timeout_s=240)
         wait_http(base, 60)
-        wait_robot(base, "ghost-01", 60)
+        wait_robot(base, "ghost-01", 60, token)
         z = open_session(ZenohSettings(connect=[endpoint]))
         for sd in todo:
             reply = query(
@@ -202,10 +202,11 @@ def run_recoveries(
 
 def _one_recovery(base: str, token: str, seed: int, timeout_s: float) -> dict:
     t0 = time.monotonic()
+    auth = {"Authorization": f"Bearer {token}"}
     r = httpx.post(
         f"{base}/v1/recoveries",
         json={"robot_id": "ghost-01", "case": "fallen_bottle"},
-        headers={"Authorization": f"Bearer {token}"},
+        headers=auth,
         timeout=10,
     )
     if r.status_code != 202:
@@ -216,7 +217,7 @@ def _one_recovery(base: str, token: str, seed: int, timeout_s: float) -> dict:
         if time.monotonic() - t0 > timeout_s:
             raise FlywheelError(f"recovery {rid} (seed {seed}) not finished in {timeout_s:.0f} s")
         time.sleep(1.0)
-        doc = httpx.get(f"{base}/v1/recoveries/{rid}", timeout=10).json()
+        doc = httpx.get(f"{base}/v1/recoveries/{rid}", timeout=10, headers=auth).json()
     esc = doc.get("escalation")
     time.sleep(2.0)  # the recorder closes the intervention's file
     return {

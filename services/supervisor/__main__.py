@@ -60,7 +60,8 @@ def main(
     sup.start()
     print(f"supervisor ready on http://{s.host}:{s.port}", flush=True)
     try:
-        uvicorn.run(create_app(sup, token), host=s.host, port=s.port, log_level=s.log_level)
+        app = create_app(sup, token, s.api_read_token)
+        uvicorn.run(app, host=s.host, port=s.port, log_level=s.log_level)
     finally:
         sup.close()
 

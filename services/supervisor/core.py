@@ -159,6 +159,7 @@ class Supervisor:
     def create(
         self, robot_id: str, case: str, checkpoint: str | None, from_stage: str = "pick"
     ) -> dict:
+        keys.supervisor_recovery(robot_id)  # a robot id no key can carry: refused, not saved
         with self._lock:
             active = self.store.active_for(robot_id)
             if active is not None:
@@ -193,8 +194,11 @@ class Supervisor:
         if doc is None:
             return None
         run = self.runs.get(recovery_id)
-        if run is not None and doc["state"] not in TERMINAL:
-            run.cancelled.set()
+        if doc["state"] not in TERMINAL:
+            if run is not None and run.thread.is_alive():
+                run.cancelled.set()
+            else:  # nothing runs it (a crash between saving and starting): end it here
+                self.finish(doc, RecoveryState.CANCELLED.value, "cancelled; no run was active")
         return doc
 
     def set_state(self, doc: dict, state: str, reason: str | None = None) -> None:

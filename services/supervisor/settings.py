@@ -20,6 +20,14 @@ class SupervisorSettings(ProcessSettings):
         validation_alias=AliasChoices("PNR_API_TOKEN", "api_token"),
         description="bearer token for mutating calls (generated and printed when unset)",
     )
+    api_read_token: str | None = Field(
+        None,
+        validation_alias=AliasChoices("PNR_API_READ_TOKEN", "api_read_token"),
+        description="read-only bearer token (dashboards): GETs, events, metrics, docs",
+    )
+    max_body_bytes: int = Field(64 * 1024, gt=0, description="larger request bodies get 413")
+    max_event_streams: int = Field(32, gt=0, description="concurrent SSE clients")
+    sse_keepalive_s: float = Field(15.0, gt=0, description="keepalive comment interval")
     db_path: Path = Path("data/supervisor.sqlite")
     checkpoint: str | None = Field(None, description="default FTACT checkpoint for recoveries")
     policy_wait_s: float = Field(10.0, gt=0, description="wait for a policy server to be alive")
