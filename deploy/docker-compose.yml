@@ -82,6 +82,7 @@ services:
     <<: *python
     command: ["python", "-m", "services.policy_server"]
     environment:
+      PNR_POLICY_CHECKPOINT_ROOTS: '["/data/checkpoints"]'  # nothing else is loaded
       PNR_POLICY_ZENOH__MODE: client
       PNR_POLICY_ZENOH__CONNECT: '["tls/zenoh:7447"]'
       PNR_POLICY_ZENOH__TLS_ROOT_CA: /etc/pnr/secrets/ca.pem

@@ -34,13 +34,15 @@ class EpisodeResult:
     file: str | None
 
 
-def _spawn(args: list[str], log_dir: Path, name: str) -> subprocess.Popen:
+def _spawn(
+    args: list[str], log_dir: Path, name: str, env: dict[str, str] | None = None
+) -> subprocess.Popen:
     log = open(log_dir / f"{name}.log", "w")  # noqa: SIM115 - lives as long as the child
     return subprocess.Popen(
         [sys.executable, *args],
         stdout=log,
         stderr=subprocess.STDOUT,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
     )
 
 

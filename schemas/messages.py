@@ -411,6 +411,7 @@ class PolicyStatus(Stamped):
     robot_id: Name
     state: PolicyState
     checkpoint: Annotated[str, Field(max_length=1024)] | None = None
+    checkpoint_sha256: Annotated[str, Field(max_length=64)] | None = None
     latency_p50_ms: Annotated[float, Field(ge=0)] | None = None
     latency_p95_ms: Annotated[float, Field(ge=0)] | None = None
     latency_p99_ms: Annotated[float, Field(ge=0)] | None = None
@@ -492,3 +493,4 @@ class PolicyRunReply(Stamped):
     ok: bool
     state: PolicyState
     reason: Annotated[str, Field(max_length=1024)] = ""
+    checkpoint_sha256: Annotated[str, Field(max_length=64)] | None = None  # what runs now

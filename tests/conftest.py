@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,6 +17,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+# policy servers that tests start load checkpoints that tests make in temporary folders
+os.environ.setdefault(
+    "PNR_POLICY_CHECKPOINT_ROOTS",
+    json.dumps([tempfile.gettempdir(), str(ROOT / "runs"), str(ROOT / "models")]),
+)
 
 
 def output_after_stop(proc: subprocess.Popen[str]) -> str:

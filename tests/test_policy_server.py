@@ -88,7 +88,7 @@ def stack(router):
 
 def _run(session, **kw) -> s.PolicyRunReply:
     req = s.PolicyRunRequest(robot_id=RID, **kw)
-    return query(session, keys.policy_run(RID), req, s.PolicyRunReply, timeout=20.0)
+    return query(session, keys.policy_run(RID), req, s.PolicyRunReply, timeout=90.0)
 
 
 def test_a_checkpoint_answers_every_lockstep_tick(session, stack, checkpoint):
@@ -99,8 +99,9 @@ def test_a_checkpoint_answers_every_lockstep_tick(session, stack, checkpoint):
         session, keys.cmd_joints(RID), s.JointCommand, handler="queue", capacity=100_000
     )
     status = TypedSubscriber(session, keys.policy_status(RID), s.PolicyStatus, handler="latest")
-    bad = _run(session, action="start", checkpoint="/nonexistent/ckpt", lockstep=True)
-    assert not bad.ok and "no lerobot checkpoint" in bad.reason
+    missing = checkpoint.parent / "nonexistent"  # under the roots, but no checkpoint there
+    bad = _run(session, action="start", checkpoint=str(missing), lockstep=True)
+    assert not bad.ok and "no checkpoint folder" in bad.reason
     claim = s.ControlRequest(action="claim", client_id=keys.policy_client_id(RID), source="policy")
     assert query(session, keys.control(RID), claim, s.ControlReply, timeout=5.0).ok
     reply = _run(session, action="start", checkpoint=str(checkpoint), lockstep=True)
@@ -133,3 +134,45 @@ def test_a_stopped_runner_ignores_a_late_status_publish(session, checkpoint):
     runner.stop()
     runner.publish_status()  # raised "Undeclared publisher" and killed the server
     runner.stop()  # a second stop is harmless too
+
+
+def test_checkpoints_load_from_the_roots_only_and_are_known_by_content(
+    router, session, checkpoint, tmp_path, monkeypatch
+):
+    import json
+    import os
+    import shutil
+
+    served = tmp_path / "served"
+    shutil.copytree(checkpoint, served / "ftact")
+    outside = tmp_path / "elsewhere"
+    shutil.copytree(checkpoint, outside)
+    crafted = served / "crafted"
+    shutil.copytree(checkpoint, crafted)
+    pipe = json.loads((crafted / "policy_preprocessor.json").read_text())
+    pipe["steps"][0] = {"class": "builtins.open", "config": {"file": "/etc/passwd"}}
+    (crafted / "policy_preprocessor.json").write_text(json.dumps(pipe))
+    monkeypatch.setenv("PNR_POLICY_CHECKPOINT_ROOTS", json.dumps([str(served)]))
+    server = spawn("-m", "services.policy_server", "--connect", router, ready="ready", timeout=90)
+    try:
+        far = _run(session, action="start", checkpoint=str(outside))
+        assert not far.ok and "outside the checkpoint roots" in far.reason
+        bad = _run(session, action="start", checkpoint=str(crafted))
+        assert not bad.ok and "not a registered lerobot step ('builtins.open')" in bad.reason
+        first = _run(session, action="start", checkpoint=str(served / "ftact"))
+        assert first.ok and len(first.checkpoint_sha256) == 64
+        again = _run(session, action="start", checkpoint=str(served / "ftact"))
+        assert again.checkpoint_sha256 == first.checkpoint_sha256  # cached: the same files
+        # the documented rollout: the new model moved onto the served folder
+        new = served / "ftact-new"
+        shutil.copytree(checkpoint, new)
+        cfg = json.loads((new / "config.json").read_text())
+        cfg["temporal_ensemble_coeff"] = None  # any change at all makes it another model
+        (new / "config.json").write_text(json.dumps(cfg, indent=1))
+        os.replace(served / "ftact", served / "ftact-old")
+        os.replace(new, served / "ftact")
+        rolled = _run(session, action="start", checkpoint=str(served / "ftact"))
+        assert rolled.ok and rolled.checkpoint_sha256 != first.checkpoint_sha256
+        _run(session, action="stop")
+    finally:
+        stop(server)

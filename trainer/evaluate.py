@@ -19,6 +19,7 @@ lead-in the operator itself did not finish is kept, marked, and left out of the 
 
 from __future__ import annotations
 
+import json
 import logging
 import subprocess
 import threading
@@ -361,6 +362,7 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
     log_dir.mkdir(parents=True, exist_ok=True)
     endpoint = req.connect or f"tcp/127.0.0.1:{_free_port()}"
     rids = req.robot_ids()
+    ckpt_dir = Path(req.checkpoint).resolve()
     z = None
     try:
         if req.connect is None:
@@ -403,6 +405,8 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
                     ["-m", "services.policy_server", "--connect", endpoint],
                     log_dir,
                     "policy_server",
+                    # this stack's server serves the checkpoint under evaluation
+                    {"PNR_POLICY_CHECKPOINT_ROOTS": json.dumps([str(ckpt_dir)])},
                 )
             )
         z = open_session(ZenohSettings(connect=[endpoint]))

@@ -167,7 +167,11 @@ def run_recoveries(
     launcher = Launcher(
         services,
         folder / "logs",
-        env={"PNR_API_TOKEN": token, **stack_env(services, endpoint)},
+        env={
+            "PNR_API_TOKEN": token,
+            "PNR_POLICY_CHECKPOINT_ROOTS": json.dumps([str(checkpoint.resolve())]),
+            **stack_env(services, endpoint),
+        },
         on_event=lambda name, text: None,
     )
     base = f"http://127.0.0.1:{port}"

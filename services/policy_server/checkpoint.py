@@ -1,7 +1,15 @@
-"""A lerobot ACT checkpoint (FTACT or ACT, any preset) and the observations it needs."""
+"""A lerobot ACT checkpoint (FTACT or ACT, any preset) and the observations it needs.
+
+A checkpoint is data from elsewhere: before lerobot reads it, its processor pipelines
+may name only steps lerobot registered (lerobot would otherwise import whatever class
+the JSON names), and it is known by the sha256 of its files, so a rollout that moves
+a new model onto the same folder is loaded, not served from the cache.
+"""
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +34,52 @@ class Observation:
     images: dict[str, bytes]  # camera -> JPEG
 
 
+PIPELINES = ("policy_preprocessor.json", "policy_postprocessor.json")
+
+
+def stamp(path: Path) -> tuple:
+    """What changes when any file of the checkpoint does (size, mtime, inode): cheap."""
+    return tuple(
+        (f.name, st.st_size, st.st_mtime_ns, st.st_ino)
+        for f in sorted(path.iterdir())
+        if f.is_file() and (st := f.stat())
+    )
+
+
+def content_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    for f in sorted(path.iterdir()):
+        if f.is_file():
+            h.update(f.name.encode() + b"\0")
+            with f.open("rb") as fh:
+                for block in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(block)
+    return h.hexdigest()
+
+
+def check_pipelines(path: Path) -> None:
+    """Every processor step named by its lerobot registry name, none by a class path."""
+    from lerobot.policies.act.processor_act import make_act_pre_post_processors  # noqa: F401
+    from lerobot.processor.pipeline import ProcessorStepRegistry
+
+    known = set(ProcessorStepRegistry._registry)
+    for name in PIPELINES:
+        f = path / name
+        if not f.is_file():
+            raise CheckpointError(f"{path}: {name} missing")
+        try:
+            steps = json.loads(f.read_text())["steps"]
+        except (ValueError, KeyError, TypeError) as err:
+            raise CheckpointError(f"{path}: {name} is not a processor pipeline ({err})") from None
+        for i, step in enumerate(steps if isinstance(steps, list) else [None]):
+            reg = step.get("registry_name") if isinstance(step, dict) else None
+            if not isinstance(step, dict) or "class" in step or reg not in known:
+                raise CheckpointError(
+                    f"{path}: {name} step {i} is not a registered lerobot step "
+                    f"({reg or (step or {}).get('class')!r}); refused before loading"
+                )
+
+
 class LoadedPolicy:
     """Checkpoint + its lerobot processors; `infer` returns an unnormalized chunk (n, 10)."""
 
@@ -37,7 +91,10 @@ class LoadedPolicy:
         path = Path(path)
         if not (path / "config.json").is_file():
             raise CheckpointError(f"no lerobot checkpoint at {path} (config.json missing)")
+        check_pipelines(path)
         self.path = path
+        self.stamp = stamp(path)
+        self.sha256 = content_sha256(path)
         device = device or ("cuda" if torch.cuda.is_available() else "cpu")
         try:
             self.policy = ACTPolicy.from_pretrained(path)

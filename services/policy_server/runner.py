@@ -249,6 +249,7 @@ class RobotRunner:
             robot_id=self.rid,
             state=self.state,
             checkpoint=str(self.policy.path),
+            checkpoint_sha256=self.policy.sha256,
             latency_p50_ms=None if lat is None else float(np.percentile(lat, 50)),
             latency_p95_ms=None if lat is None else float(np.percentile(lat, 95)),
             latency_p99_ms=None if lat is None else float(np.percentile(lat, 99)),

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from schemas import PolicyAction, PolicyRunReply, PolicyRunRequest, PolicyState, keys
 from services.fabric import TypedQueryable, declare_alive, open_session
-from services.policy_server.checkpoint import CheckpointError, LoadedPolicy
+from services.policy_server.checkpoint import CheckpointError, LoadedPolicy, stamp
 from services.policy_server.runner import RobotRunner
 from services.policy_server.settings import PolicyServerSettings
 
@@ -36,9 +36,21 @@ class PolicyServer:
         )
 
     def load(self, checkpoint: str) -> LoadedPolicy:
+        """The checkpoint, loaded once per content: a folder whose files changed since
+        (a rollout moved a new model onto it) is loaded again."""
         path = Path(checkpoint).resolve()
-        if path not in self.policies:
+        roots = [Path(r).resolve() for r in self.s.checkpoint_roots]
+        if not any(path.is_relative_to(r) for r in roots):
+            raise CheckpointError(
+                f"{path} is outside the checkpoint roots ({', '.join(map(str, roots))}; "
+                "PNR_POLICY_CHECKPOINT_ROOTS)"
+            )
+        if not path.is_dir():
+            raise CheckpointError(f"no checkpoint folder at {path}")
+        cached = self.policies.get(path)
+        if cached is None or cached.stamp != stamp(path):
             self.policies[path] = LoadedPolicy(path, self.s.device)
+            log.info("loaded %s (sha256 %s)", path, self.policies[path].sha256[:12])
         return self.policies[path]
 
     def handle(self, req: PolicyRunRequest) -> PolicyRunReply:
@@ -58,7 +70,9 @@ class PolicyServer:
             except CheckpointError as err:
                 return PolicyRunReply(ok=False, state=PolicyState.ERROR, reason=str(err))
             self.runners[rid] = RobotRunner(self.session, rid, policy, self.s, req.lockstep)
-            return PolicyRunReply(ok=True, state=PolicyState.RUNNING)
+            return PolicyRunReply(
+                ok=True, state=PolicyState.RUNNING, checkpoint_sha256=policy.sha256
+            )
 
     def run(self) -> None:
         print(f"policy_server {self.s.server_id} ready", flush=True)

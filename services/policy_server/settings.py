@@ -24,3 +24,8 @@ class PolicyServerSettings(ProcessSettings):
     limit_margin: float = Field(0.05, ge=0, description="allowed excess over joint limits")
     max_invalid: int = Field(3, ge=1, description="consecutive invalid chunks before error")
     status_period_s: float = Field(0.5, gt=0)
+    checkpoint_roots: list[str] = Field(
+        default_factory=lambda: ["runs", "models"],
+        description="checkpoints load only from under these folders (relative: to the "
+        "working directory)",
+    )
