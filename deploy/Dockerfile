@@ -21,5 +21,8 @@ COPY deploy/ deploy/
 COPY README.md ./
 
 ENV PATH=/opt/venv/bin:$PATH MUJOCO_GL=egl PYOPENGL_PLATFORM=egl HF_HUB_OFFLINE=1 PYTHONUNBUFFERED=1
+# an unprivileged user owns the data volume's mount point; nothing else is writable
+RUN useradd --system --uid 10001 --home-dir /data pnr && mkdir -p /data && chown pnr:pnr /data
+USER pnr
 # each compose service names its command; this one shows what there is
 CMD ["python", "-m", "deploy", "--help"]

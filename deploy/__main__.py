@@ -17,6 +17,27 @@ app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
 
 
 @app.command()
+def acl(
+    out: Annotated[Path, typer.Option(help="The router config to write.")] = Path(
+        "deploy/zenoh/router.json5"
+    ),
+    matrix: Annotated[
+        bool, typer.Option("--matrix", help="Print the identity matrix (Markdown) instead.")
+    ] = False,
+) -> None:
+    """Write the store router's config with its deny-by-default access control, and the
+    identity matrix in docs/ARCHITECTURE.md, both from the identity table in deploy/acl.py."""
+    from deploy.acl import DOCS_ARCHITECTURE, matrix_markdown, router_conf, write_matrix_into
+
+    if matrix:
+        typer.echo(matrix_markdown())
+        return
+    out.write_text(router_conf())
+    write_matrix_into(DOCS_ARCHITECTURE)
+    typer.echo(f"wrote {out} and the matrix in {DOCS_ARCHITECTURE}")
+
+
+@app.command()
 def router(
     listen: ListenOpt = None,
     connect: ConnectOpt = None,

@@ -7,6 +7,12 @@
 #
 # Checkpoints: copy a trained pretrained_model folder to the pnr-data volume at
 # /data/checkpoints/ftact (docs/OPERATIONS.md, "Roll out a checkpoint").
+#
+# Secrets go to each container as compose secrets (/run/secrets/NAME), each only where
+# it is needed: the router gets its certificate, its key and the user list; every other
+# service the store's public CA certificate and its own password (environment). The
+# CA's private key (secrets/ca.key) is named nowhere here: it stays on the host that ran
+# `deploy secrets`. Images run as an unprivileged user.
 
 x-python: &python
   build: { context: .., dockerfile: deploy/Dockerfile }
@@ -14,7 +20,7 @@ x-python: &python
   restart: unless-stopped
   volumes:
     - pnr-data:/data
-    - ./secrets:/etc/pnr/secrets:ro
+  secrets: [store_ca]
   depends_on: [zenoh]
 
 services:
@@ -24,7 +30,7 @@ services:
     command: ["-c", "/etc/pnr/zenoh/router.json5"]
     volumes:
       - ./zenoh:/etc/pnr/zenoh:ro
-      - ./secrets:/etc/pnr/secrets:ro
+    secrets: [router_cert, router_key, zenoh_users]
     ports: ["7447:7447"]   # robots and operator consoles of the store connect here (TLS)
 
   sim_robot:
@@ -34,7 +40,7 @@ services:
       MUJOCO_GL: egl
       PNR_SIM_ZENOH__MODE: client
       PNR_SIM_ZENOH__CONNECT: '["tls/zenoh:7447"]'
-      PNR_SIM_ZENOH__TLS_ROOT_CA: /etc/pnr/secrets/ca.pem
+      PNR_SIM_ZENOH__TLS_ROOT_CA: /run/secrets/store_ca
       PNR_SIM_ZENOH__USERNAME: sim_robot
       PNR_SIM_ZENOH__PASSWORD: ${ZENOH_PW_SIM_ROBOT:?run python -m deploy secrets}
     healthcheck:
@@ -50,7 +56,7 @@ services:
     environment:
       PNR_REC_ZENOH__MODE: client
       PNR_REC_ZENOH__CONNECT: '["tls/zenoh:7447"]'
-      PNR_REC_ZENOH__TLS_ROOT_CA: /etc/pnr/secrets/ca.pem
+      PNR_REC_ZENOH__TLS_ROOT_CA: /run/secrets/store_ca
       PNR_REC_ZENOH__USERNAME: recorder
       PNR_REC_ZENOH__PASSWORD: ${ZENOH_PW_RECORDER:?run python -m deploy secrets}
     stop_grace_period: 30s   # the episode file is finished on SIGTERM
@@ -68,7 +74,7 @@ services:
       PNR_TELEOP_CLAIM_CONTROL: "false"   # the supervisor hands control over on escalation
       PNR_TELEOP_ZENOH__MODE: client
       PNR_TELEOP_ZENOH__CONNECT: '["tls/zenoh:7447"]'
-      PNR_TELEOP_ZENOH__TLS_ROOT_CA: /etc/pnr/secrets/ca.pem
+      PNR_TELEOP_ZENOH__TLS_ROOT_CA: /run/secrets/store_ca
       PNR_TELEOP_ZENOH__USERNAME: teleop
       PNR_TELEOP_ZENOH__PASSWORD: ${ZENOH_PW_TELEOP:?run python -m deploy secrets}
     healthcheck:
@@ -85,7 +91,7 @@ services:
       PNR_POLICY_CHECKPOINT_ROOTS: '["/data/checkpoints"]'  # nothing else is loaded
       PNR_POLICY_ZENOH__MODE: client
       PNR_POLICY_ZENOH__CONNECT: '["tls/zenoh:7447"]'
-      PNR_POLICY_ZENOH__TLS_ROOT_CA: /etc/pnr/secrets/ca.pem
+      PNR_POLICY_ZENOH__TLS_ROOT_CA: /run/secrets/store_ca
       PNR_POLICY_ZENOH__USERNAME: policy_server
       PNR_POLICY_ZENOH__PASSWORD: ${ZENOH_PW_POLICY_SERVER:?run python -m deploy secrets}
     healthcheck:
@@ -100,9 +106,10 @@ services:
     command: ["python", "-m", "services.supervisor", "--host", "0.0.0.0", "--port", "8000", "--db", "/data/supervisor.sqlite", "--checkpoint", "/data/checkpoints/ftact"]
     environment:
       PNR_API_TOKEN: ${PNR_API_TOKEN:?set PNR_API_TOKEN (deploy/secrets/compose.env has one)}
+      PNR_API_READ_TOKEN: ${PNR_API_READ_TOKEN:-}   # read-only (dashboards); empty: none
       PNR_SUPERVISOR_ZENOH__MODE: client
       PNR_SUPERVISOR_ZENOH__CONNECT: '["tls/zenoh:7447"]'
-      PNR_SUPERVISOR_ZENOH__TLS_ROOT_CA: /etc/pnr/secrets/ca.pem
+      PNR_SUPERVISOR_ZENOH__TLS_ROOT_CA: /run/secrets/store_ca
       PNR_SUPERVISOR_ZENOH__USERNAME: supervisor
       PNR_SUPERVISOR_ZENOH__PASSWORD: ${ZENOH_PW_SUPERVISOR:?run python -m deploy secrets}
     ports: ["8000:8000"]
@@ -115,3 +122,9 @@ services:
 
 volumes:
   pnr-data: {}
+
+secrets:
+  store_ca: { file: ./secrets/ca.pem }        # public: clients check the router with it
+  router_cert: { file: ./secrets/router.pem }
+  router_key: { file: ./secrets/router.key }
+  zenoh_users: { file: ./secrets/users.txt }

@@ -5,8 +5,12 @@ password per service, and the env file compose reads them from.
   ca.pem, ca.key          the store's CA (keep ca.key off the robots)
   router.pem, router.key  the router's certificate, valid for --host names
   users.txt               user:password lines, the router's usrpwd dictionary
-  compose.env             ZENOH_PW_<USER>=... and PNR_API_TOKEN for docker-compose --env-file
-Uses the openssl command line; files are created mode 0600 where secret.
+  compose.env             ZENOH_PW_<USER>=..., PNR_API_TOKEN and PNR_API_READ_TOKEN for
+                          docker-compose --env-file
+Uses the openssl command line. Secret files are mode 0600 whatever was there before
+(written under umask 077 to a temporary file, then renamed over the old one); only the
+certificates are world-readable. Under compose each container gets only the files it
+needs (deploy/docker-compose.yml, `secrets:`); ca.key goes nowhere.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ import subprocess
 from pathlib import Path
 
 # one Zenoh user per service; deploy/zenoh/router.json5's access control names them
-USERS = ("sim_robot", "recorder", "teleop", "policy_server", "supervisor", "console")
+USERS = ("sim_robot", "recorder", "teleop", "policy_server", "supervisor", "console", "reader")
 DEFAULT_HOSTS = ("localhost", "zenoh", "127.0.0.1")
 
 
@@ -29,7 +33,17 @@ def _openssl(*args: str) -> None:
 
 def make_secrets(out: Path, hosts: tuple[str, ...] = DEFAULT_HOSTS, days: int = 825) -> dict:
     """Write the files listed in the module docstring; returns {user: password}."""
+    old = os.umask(0o077)  # openssl's keys are private from their first byte
+    try:
+        return _make(out, hosts, days)
+    finally:
+        os.umask(old)
+
+
+def _make(out: Path, hosts: tuple[str, ...], days: int) -> dict:
     out.mkdir(parents=True, exist_ok=True)
+    for stale in ("ca.key", "router.key"):  # openssl keeps an existing file's mode
+        (out / stale).unlink(missing_ok=True)
     ca_key, ca, key, csr, pem = (
         out / n for n in ("ca.key", "ca.pem", "router.key", "router.csr", "router.pem")
     )
@@ -85,13 +99,26 @@ def make_secrets(out: Path, hosts: tuple[str, ...] = DEFAULT_HOSTS, days: int = 
     passwords = {u: secrets.token_urlsafe(18) for u in USERS}
     _private(out / "users.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()))
     env = "".join(f"ZENOH_PW_{u.upper()}={p}\n" for u, p in passwords.items())
-    _private(out / "compose.env", env + f"PNR_API_TOKEN={secrets.token_urlsafe(24)}\n")
+    _private(
+        out / "compose.env",
+        env + f"PNR_API_TOKEN={secrets.token_urlsafe(24)}\n"
+        f"PNR_API_READ_TOKEN={secrets.token_urlsafe(24)}\n",
+    )
     for f in (ca_key, key):
         f.chmod(0o600)
+    for f in (ca, pem):
+        f.chmod(0o644)  # certificates are public
     return passwords
 
 
 def _private(path: Path, text: str) -> None:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    """Replace `path` with a 0600 file holding `text` (never briefly readable)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.unlink(missing_ok=True)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     with os.fdopen(fd, "w") as f:
+        os.fchmod(f.fileno(), 0o600)
         f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)

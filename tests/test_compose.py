@@ -84,6 +84,20 @@ def test_compose_validates_and_refuses_to_run_without_secrets(secrets_dir):
         if name != "zenoh":
             assert "healthcheck" in svc and svc["environment"], name
     assert doc["services"]["supervisor"]["ports"][0]["published"] in (8000, "8000")
+    # each container gets only the secrets it needs, and no secrets folder at all
+    files = {name: Path(sec["file"]).name for name, sec in doc["secrets"].items()}
+    assert "ca.key" not in files.values()  # the CA's key never leaves the host
+    for name, svc in doc["services"].items():
+        mounts = [v if isinstance(v, str) else v.get("source", "") for v in svc.get("volumes", [])]
+        assert not any("secrets" in m for m in mounts), (name, mounts)
+        given = {files[x if isinstance(x, str) else x["source"]] for x in svc.get("secrets", [])}
+        want = {"router.pem", "router.key", "users.txt"} if name == "zenoh" else {"ca.pem"}
+        assert given == want, (name, given)
+    assert all(
+        "PNR_API_TOKEN" not in svc["environment"]
+        for name, svc in doc["services"].items()
+        if name not in ("zenoh", "supervisor")
+    )
     bad = compose_config({})
     assert bad.returncode != 0 and "deploy secrets" in bad.stderr, bad.stderr
 
@@ -124,15 +138,18 @@ def secured_stack(tmp_path, secrets_dir, checkpoint):  # noqa: F811
     zport, port = free_port(), free_port()
     data = tmp_path / "data"
     shutil.copytree(checkpoint, data / "checkpoints" / "ftact")
+    env = _env_file(secrets_dir / "compose.env")
+    doc = yaml.safe_load(compose_config(env).stdout)
     subst = {
         "tls/zenoh:7447": f"tls/localhost:{zport}",
-        "/etc/pnr/secrets": str(secrets_dir),
         "/data": str(data),
+        **{  # each compose secret at /run/secrets/NAME: the file it names
+            f"/run/secrets/{name}": str(secrets_dir / Path(sec["file"]).name)
+            for name, sec in doc["secrets"].items()
+        },
     }
     conf = tmp_path / "router.json5"
     conf.write_text(_local(ROUTER_CONF.read_text(), subst))
-    env = _env_file(secrets_dir / "compose.env")
-    doc = yaml.safe_load(compose_config(env).stdout)
     services = [
         Service(
             "router",
@@ -245,3 +262,94 @@ def test_compose_services_recover_on_the_secured_router(secured_stack):
     finally:
         observer.close()
         intruder.close()
+
+
+def test_deploy_secrets_rewrites_secret_files_private_even_over_open_ones(tmp_path):
+    out = tmp_path / "s"
+    make_secrets(out)
+    for name in ("users.txt", "compose.env", "ca.key", "router.key"):
+        (out / name).chmod(0o644)  # as an old version, a copy or an editor left them
+    first = (out / "users.txt").read_text()
+    make_secrets(out)
+    for name in ("users.txt", "compose.env", "ca.key", "router.key"):
+        assert (out / name).stat().st_mode & 0o777 == 0o600, name
+    for name in ("ca.pem", "router.pem"):
+        assert (out / name).stat().st_mode & 0o777 == 0o644, name
+    assert (out / "users.txt").read_text() != first  # new passwords, not the old file
+    assert not list(out.glob(".*.tmp"))
+
+
+def test_the_router_config_is_the_generated_matrix():
+    from deploy.acl import IDENTITIES, router_conf
+
+    assert ROUTER_CONF.read_text() == router_conf(), "run: python -m deploy acl"
+    from deploy.acl import DOCS_ARCHITECTURE, matrix_markdown
+
+    assert matrix_markdown() in DOCS_ARCHITECTURE.read_text(), "run: python -m deploy acl"
+    from deploy.secrets import USERS
+
+    assert {i.name for i in IDENTITIES} == set(USERS)  # every user has a row, and only them
+
+
+def test_each_identity_may_do_only_its_job(secured_stack):
+    """What an attacker with a store password tried before deny-by-default (issue 19):
+    fake liveliness tokens and queryables, forged state, VR input, policy errors and
+    handover answers, each from an identity whose process does not do that."""
+    from services.fabric import LivelinessWatcher
+
+    base, token, session, data = secured_stack
+    reader, console, recorder = session("reader"), session("console"), session("recorder")
+    try:
+        watch = LivelinessWatcher(reader)
+        assert watch.wait_for("sim_robot", RID, timeout=60)  # the real ones are seen
+        fakes = [
+            console.liveliness().declare_token(keys.alive("policy_server", "forged")),
+            recorder.liveliness().declare_token(keys.alive("sim_robot", "ghost-09")),
+        ]
+        asked: list = []
+        fake_q = console.declare_queryable(keys.control(RID), lambda q: asked.append(q))
+        got: dict[str, list] = {k: [] for k in ("joints", "vr", "policy", "handover")}
+        subs = [
+            reader.declare_subscriber(keys.joints(RID), lambda smp: got["joints"].append(smp)),
+            reader.declare_subscriber(keys.teleop_vr(RID), lambda smp: got["vr"].append(smp)),
+            reader.declare_subscriber(
+                keys.policy_status(RID), lambda smp: got["policy"].append(smp)
+            ),
+            reader.declare_subscriber(
+                keys.handover_response(RID), lambda smp: got["handover"].append(smp)
+            ),
+        ]
+        time.sleep(1.0)
+        marker = b'"forged"'
+        console.put(keys.joints(RID), b'{"forged": 1}')  # state only the robot publishes
+        recorder.put(keys.teleop_vr(RID), b'{"forged": 2}')  # VR only teleop/console send
+        console.put(keys.policy_status(RID), b'{"forged": "error"}')  # a forced escalation
+        recorder.put(keys.handover_response(RID), b'{"forged": "finished"}')
+        sup = session("supervisor")  # the one identity that claims control
+        try:
+            reply = query(sup, keys.control(RID), s.ControlRequest(action="query"),
+                          s.ControlReply, timeout=5.0)  # fmt: skip
+            assert reply.ok  # answered by the robot, not by the console's fake queryable
+        finally:
+            sup.close()
+        time.sleep(2.0)
+        for what, samples in got.items():
+            forged = [x for x in samples if marker in x.payload.to_bytes()]
+            assert not forged, f"a forged {what} message arrived"
+        assert got["joints"]  # while the robot's own stream flows to the reader
+        assert not asked  # the fake queryable never saw a query
+        assert not watch.is_alive("policy_server", "forged")
+        assert not watch.is_alive("sim_robot", "ghost-09")
+        assert watch.is_alive("policy_server", "policy-server")
+        with pytest.raises(QueryError):  # and the read-only identity may not even ask
+            query(reader, keys.control(RID), s.ControlRequest(action="query"), s.ControlReply,
+                  timeout=2.0)  # fmt: skip
+        for sub in subs:
+            sub.undeclare()
+        fake_q.undeclare()
+        for tok in fakes:
+            tok.undeclare()
+        watch.close()
+    finally:
+        for z in (reader, console, recorder):
+            z.close()

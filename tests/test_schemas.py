@@ -156,7 +156,13 @@ def test_mutated_fields_decode_or_raise_decode_error(value, name, field_index):
 
 
 @settings(max_examples=200, deadline=None)
-@given(pos=vec10, vel=vec10, eff=vec10, seq=st.integers(0, 2**62), tick=st.none() | st.integers(0))
+@given(
+    pos=vec10,
+    vel=vec10,
+    eff=vec10,
+    seq=st.integers(0, 2**62),
+    tick=st.none() | st.integers(0, 2**63 - 1),  # int64: what the schema holds
+)
 def test_joint_state_round_trips(pos, vel, eff, seq, tick):
     msg = s.JointState(position=pos, velocity=vel, effort=eff, seq=seq, tick=tick)
     assert s.decode(s.JointState, s.encode(msg)) == msg
