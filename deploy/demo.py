@@ -227,6 +227,7 @@ def run_demo(opts: DemoOptions, console: Console) -> int:
 
 
 def summary(doc: dict, files: list[Path], opts: DemoOptions, console: Console, wall: float):
+    from recorder.align import EpisodeError
     from recorder.plot import plot_episode
 
     table = Table(title=f"recovery {doc['id']}")
@@ -268,7 +269,7 @@ def summary(doc: dict, files: list[Path], opts: DemoOptions, console: Console, w
         try:
             plot = plot_episode(recovery_file, opts.out / f"{doc['id']}-ft.png")
             table.add_row("F/T plot", str(plot))
-        except (ValueError, OSError) as err:
+        except (ValueError, OSError, EpisodeError) as err:  # e.g. no command was ever sent
             table.add_row("F/T plot", f"not drawn: {err}")
     else:
         table.add_row("MCAP", "none recorded (see the recorder's log)")

@@ -2,7 +2,9 @@
 
 Children run in their own process group, so a Ctrl-C reaches only the launcher,
 which then stops them in reverse start order with SIGTERM (each closes its session
-and finishes its files) and SIGKILLs whatever is still alive after a grace period.
+and finishes its files) and SIGKILLs whatever is still alive after a grace period,
+left-overs in each child's group included. A child also gets SIGTERM if the launcher
+dies without stopping it (SIGKILL included): deploy/children.py.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from deploy import children
 from deploy.stack import Service
 
 log = logging.getLogger(__name__)
@@ -98,14 +101,14 @@ class Launcher:
         logf = open(self.log_path(child), "a")  # noqa: SIM115 - closed by the reader thread
         logf.write(f"---- start {time.strftime('%Y-%m-%d %H:%M:%S')} restart {child.restarts}\n")
         logf.flush()
-        child.proc = subprocess.Popen(
+        child.proc = children.popen(
             [sys.executable, *child.service.argv],
+            own_group=True,  # Ctrl-C reaches the launcher only; stop() signals the group
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
             env=child.env,
             text=True,
-            start_new_session=True,  # Ctrl-C reaches the launcher only
         )
         child.started = time.monotonic()
         child.restart_at = None
@@ -175,6 +178,7 @@ class Launcher:
                 proc.kill()
                 proc.wait()
             self.on_event(child.service.name, f"stopped (code {proc.returncode})")
+        children.kill_group(proc)  # what it started and left behind
         return proc.returncode
 
     def __enter__(self) -> Launcher:

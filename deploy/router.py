@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
 
@@ -24,6 +25,11 @@ def run_router(zenoh: ZenohSettings, router_id: str = "router") -> None:
     try:
         stop.wait()
     finally:
+        # nothing to save here: a close that hangs (its clients going at the same moment,
+        # as when the command that started the stack is killed) must not keep the port
+        hard = threading.Timer(5.0, os._exit, args=(0,))
+        hard.daemon = True
+        hard.start()
         token.undeclare()
         session.close()
         log.info("router %s stopped", router_id)

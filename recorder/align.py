@@ -71,6 +71,23 @@ class Aligned:
         return len(self.ticks)
 
 
+def owned_commands(commands: Stream, status: Stream) -> Stream:
+    """Only the control owner's commands: those moved the robot, so only they are actions.
+    Anyone allowed to put on the key could otherwise write training data. The owner of a
+    command is named by the robot's status before it, or the next one (a claim's first
+    commands come before its status); an episode without status keeps them all."""
+    if not len(status.stamps) or not len(commands.stamps):
+        return commands
+    owners = [m.owner for m in status.values]
+    i = np.searchsorted(status.stamps, commands.stamps, side="right") - 1
+    keep = [
+        k
+        for k, cmd in enumerate(commands.values)
+        if cmd.sender in (owners[max(i[k], 0)], owners[min(i[k] + 1, len(owners) - 1)])
+    ]
+    return Stream(commands.stamps[keep], [commands.values[k] for k in keep])
+
+
 def load_episode(path: Path, robot_id: str | None = None) -> Episode:
     """Read an episode file; EpisodeError if it is unreadable or not one robot's episode."""
     try:
@@ -88,6 +105,7 @@ def load_episode(path: Path, robot_id: str | None = None) -> Episode:
         keys.camera_head(rid): ("head", s.CompressedImage),
         keys.camera_gripper(rid): ("gripper", s.CompressedImage),
         keys.sim_truth(rid): ("truth", s.SimTruth),
+        keys.status(rid): ("status", s.RobotStatus),
     }
     raw: dict[str, list[tuple[int, object]]] = {name: [] for name, _ in want.values()}
     try:
@@ -115,7 +133,7 @@ def load_episode(path: Path, robot_id: str | None = None) -> Episode:
         metadata=meta,
         joints=stream("joints"),
         wrench=stream("wrench"),
-        commands=stream("commands"),
+        commands=owned_commands(stream("commands"), stream("status")),
         images={c: stream(c) for c in CAMERAS},
         truth=stream("truth"),
         task=meta.get("task") or "pick the fallen bottle, press it upright, place it standing",

@@ -21,6 +21,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 import schemas as s
+from deploy import children
 from schemas import keys
 from services.fabric import LivelinessWatcher, ZenohSettings, open_session, query
 
@@ -38,7 +39,7 @@ def _spawn(
     args: list[str], log_dir: Path, name: str, env: dict[str, str] | None = None
 ) -> subprocess.Popen:
     log = open(log_dir / f"{name}.log", "w")  # noqa: SIM115 - lives as long as the child
-    return subprocess.Popen(
+    return children.popen(  # gets SIGTERM should this command die without stopping it
         [sys.executable, *args],
         stdout=log,
         stderr=subprocess.STDOUT,
@@ -74,12 +75,12 @@ def collect(
     out.mkdir(parents=True, exist_ok=True)
     log_dir = out / "logs"
     log_dir.mkdir(exist_ok=True)
-    children: list[subprocess.Popen] = []
+    procs: list[subprocess.Popen] = []
     endpoint = connect or f"tcp/127.0.0.1:{_free_port()}"
     console = Console(stderr=True)
     try:
         if connect is None:
-            children.append(
+            procs.append(
                 _spawn(["-m", "deploy", "router", "--listen", endpoint], log_dir, "router")
             )
             sim = [
@@ -100,15 +101,15 @@ def collect(
             ]
             if not cameras:
                 sim.append("--no-cameras")
-            children.append(_spawn(sim, log_dir, "sim_robot"))
-            children.append(
+            procs.append(_spawn(sim, log_dir, "sim_robot"))
+            procs.append(
                 _spawn(
                     ["-m", "services.teleop", "--connect", endpoint, "--robot-id", robot_id],
                     log_dir,
                     "teleop",
                 )
             )
-        children.append(
+        procs.append(
             _spawn(
                 [
                     "-m",
@@ -186,13 +187,7 @@ def collect(
         z.close()
         return results
     finally:
-        for p in reversed(children):
-            p.terminate()
-        for p in reversed(children):
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        children.stop_all(procs)
 
 
 def print_summary(results: list[EpisodeResult], console: Console | None = None) -> None:

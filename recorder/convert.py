@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import shutil
 import signal
 import time
@@ -176,7 +177,20 @@ class Converter:
         path = self.opts.out / EPISODES_FILE
         if not path.is_file():
             return []
-        return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        lines = path.read_text().split("\n")
+        records = []
+        for i, line in enumerate(lines):
+            if not line.strip():
+                continue
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError as err:
+                if i < len(lines) - 1:  # only the last, unterminated line can be torn
+                    raise ValueError(f"{path} line {i + 1} is not JSON: {err}") from err
+                log.warning("%s: a torn last line (killed while writing it) is dropped", path)
+                with open(path, "r+b") as f:  # so the next record starts on a line of its own
+                    f.truncate(len("\n".join(lines[:i]).encode()) + (1 if i else 0))
+        return records
 
     def _check_consistent(self, n_records: int) -> str | None:
         """A dataset killed before finalize() has unreadable parquet: say so."""
@@ -269,6 +283,8 @@ class Converter:
         record = self._record(ds.meta.total_episodes - 1, path, sha, ep, al, labels)
         with open(self.opts.out / EPISODES_FILE, "a") as f:
             f.write(json.dumps(record) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
         self.done[sha] = record
         return FileResult(
             path,

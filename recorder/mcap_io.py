@@ -9,6 +9,7 @@ the last flush interval; `repair` rewrites a truncated file into a valid one.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +32,8 @@ class EpisodeWriter:
         """`path` is a file to create, or an open binary stream (benchmarks, tests)."""
         if isinstance(path, Path):
             self.path = path
-            self.file: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in finish()
+            # "xb": an existing episode is never overwritten (FileExistsError instead)
+            self.file: IO[bytes] = open(path, "xb")  # noqa: SIM115 - closed in finish()
         else:
             self.path, self.file = Path("<stream>"), path
         self.writer = Writer(self.file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
@@ -77,6 +79,9 @@ class EpisodeWriter:
         self.closed = True
         try:
             self.writer.finish()
+            self.file.flush()
+            if self.path != Path("<stream>"):
+                os.fsync(self.file.fileno())  # a power cut after close keeps the episode
         finally:
             self.file.close()
 

@@ -75,6 +75,7 @@ class Recorder:
             raise SystemExit(f"recorder: output folder {out} is not writable")
         self.out = out
         self.queue: deque = deque()
+        self.queued_bytes = 0  # payload bytes in the queue (capped by queue_max_bytes)
         self.cond = threading.Condition()
         self.episode_lock = threading.RLock()  # the writer thread and the keyboard
         self.stop_event = threading.Event()
@@ -105,11 +106,14 @@ class Recorder:
             time.time_ns(),
             str(info.source_id) if info is not None else "",
         )
+        size = len(item[1]) + len(item[2] or b"")
         with self.cond:
-            if len(self.queue) >= self.s.queue_max:
-                self.dropped += 1
+            full = len(self.queue) >= self.s.queue_max
+            if full or self.queued_bytes + size > self.s.queue_max_bytes:
+                self.dropped += 1  # a stalled disk must not take the memory with it
                 return
             self.queue.append(item)
+            self.queued_bytes += size
             self.cond.notify()
 
     # ---------------------------------------------------------------- episodes
@@ -118,6 +122,10 @@ class Recorder:
             self.close_episode("superseded by a new episode")
         stamp = time.strftime("%Y%m%d-%H%M%S")
         path = self.out / f"{self.rid}_{stamp}_{_safe(label)}.mcap"
+        n = 1
+        while path.exists():  # the same label in the same second: a new file, not over it
+            path = self.out / f"{self.rid}_{stamp}_{_safe(label)}-{n}.mcap"
+            n += 1
         try:
             writer = EpisodeWriter(path, self.s.chunk_size)
         except OSError as err:
@@ -182,6 +190,7 @@ class Recorder:
                     self.cond.wait(0.1)
                 batch = list(self.queue)
                 self.queue.clear()
+                self.queued_bytes = 0
             with self.episode_lock:
                 for item in batch:
                     try:

@@ -18,4 +18,7 @@ class RecorderSettings(ProcessSettings):
     chunk_size: int = Field(256 * 1024, ge=4096, description="MCAP chunk size in bytes")
     flush_s: float = Field(0.5, gt=0, description="flush to disk at least this often")
     queue_max: int = Field(20_000, ge=100, description="messages buffered before dropping")
+    queue_max_bytes: int = Field(
+        256 * 1024 * 1024, ge=1024 * 1024, description="bytes buffered before dropping"
+    )
     preroll: bool = Field(True, description="start an episode with the last sample of each key")

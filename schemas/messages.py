@@ -172,7 +172,12 @@ class RecoveryEventKind(StrEnum):
 
 
 class ControlAction(StrEnum):
+    """CLAIM takes a free robot (or renews one's own claim); PREEMPT takes it from
+    another owner (the supervisor's handovers; on a secured router only the supervisor
+    may query robot/*/control at all); RELEASE frees it, named by the owner only."""
+
     CLAIM = "claim"
+    PREEMPT = "preempt"
     RELEASE = "release"
     QUERY = "query"
 

@@ -163,9 +163,20 @@ class RobotNode:
 
     def _on_control(self, req: ControlRequest) -> ControlReply:
         with self._lock:
-            if req.action == ControlAction.CLAIM:
+            o = self.owner
+            if req.action in (ControlAction.CLAIM, ControlAction.PREEMPT):
                 if not req.client_id:
-                    return ControlReply(ok=False, reason="claim needs client_id")
+                    return ControlReply(ok=False, reason=f"{req.action} needs client_id")
+                taken = o is not None and o.client_id != req.client_id
+                if taken and req.action == ControlAction.CLAIM:
+                    return ControlReply(
+                        ok=False,
+                        owner=o.client_id,
+                        source=o.source,
+                        reason=f"the robot is held by {o.client_id}; only a pre-empt takes it",
+                    )
+                if taken:
+                    log.warning("control pre-empted from %s by %s", o.client_id, req.client_id)
                 self.owner = Owner(req.client_id, req.source)
                 self.latest_cmd = None
                 self.hold_target = None
@@ -174,7 +185,7 @@ class RobotNode:
             elif req.action == ControlAction.RELEASE:
                 if self.owner is None:
                     return ControlReply(ok=True, reason="no owner")
-                if req.client_id not in (None, self.owner.client_id):
+                if req.client_id != self.owner.client_id:  # a release names the owner
                     return ControlReply(
                         ok=False,
                         owner=self.owner.client_id,

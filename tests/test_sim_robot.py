@@ -173,7 +173,16 @@ def test_only_the_owner_moves_the_robot(client):
     assert "not the control owner" in (st.last_reject_reason or "")
     assert st.owner == "tester"
     assert not client.control("release", "intruder").ok
-    assert client.control("release").ok
+    nameless = s.ControlRequest(action="release")  # a release must name the owner
+    assert not query(client.z, keys.control(RID), nameless, s.ControlReply, timeout=5.0).ok
+    taken = client.control("claim", "intruder")  # held: a plain claim is refused
+    assert not taken.ok and taken.owner == "tester" and "pre-empt" in taken.reason
+    assert client.control("claim").ok  # the owner may renew its own claim
+    assert client.control("preempt", "supervisor").ok  # what the supervisor does
+    assert client.control("query").owner == "supervisor"
+    assert not client.control("release").ok  # the old owner no longer may
+    assert client.control("release", "supervisor").ok
+    assert client.control("query").owner is None
 
 
 def test_safety_clamps_rejects_and_holds(client, session):

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deploy import children
 from recorder.collect import _free_port, _spawn
 from schemas import (
     CommandSource,
@@ -153,8 +154,10 @@ def run_trial(
     wall_limit = max(120.0, 10 * max_sim_s)
     policy_error = None
     try:
-        claim = ControlRequest(
-            action=ControlAction.CLAIM, client_id=policy_id, source=CommandSource.POLICY
+        claim = ControlRequest(  # from a lead-in, the operator hands over as in a handback
+            action=ControlAction.PREEMPT if from_stage != Stage.PICK else ControlAction.CLAIM,
+            client_id=policy_id,
+            source=CommandSource.POLICY,
         )
         assert query(z, keys.control(rid), claim, ControlReply, timeout=5.0).ok
         start = PolicyRunRequest(
@@ -357,7 +360,7 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
         raise ValueError("workers must be >= 1")
     if req.connect is not None and req.workers != 1:
         raise ValueError("workers > 1 needs its own stack (no --connect)")
-    children: list[subprocess.Popen] = []
+    procs: list[subprocess.Popen] = []
     log_dir = req.log_dir or Path("runs/eval_logs")
     log_dir.mkdir(parents=True, exist_ok=True)
     endpoint = req.connect or f"tcp/127.0.0.1:{_free_port()}"
@@ -366,11 +369,11 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
     z = None
     try:
         if req.connect is None:
-            children.append(
+            procs.append(
                 _spawn(["-m", "deploy", "router", "--listen", endpoint], log_dir, "router")
             )
             for rid in rids:
-                children.append(
+                procs.append(
                     _spawn(
                         [
                             "-m",
@@ -393,14 +396,14 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
                     )
                 )
                 if req.from_stage:  # the lead-in's VR path: a teleop bridge per robot
-                    children.append(
+                    procs.append(
                         _spawn(
                             ["-m", "services.teleop", "--connect", endpoint, "--robot-id", rid],
                             log_dir,
                             "teleop" if len(rids) == 1 else f"teleop-{rid}",
                         )
                     )
-            children.append(
+            procs.append(
                 _spawn(
                     ["-m", "services.policy_server", "--connect", endpoint],
                     log_dir,
@@ -426,13 +429,7 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
     finally:
         if z is not None:  # its callback threads would keep the interpreter from exiting
             z.close()
-        for c in reversed(children):
-            c.terminate()
-        for c in children:
-            try:
-                c.wait(15)
-            except subprocess.TimeoutExpired:
-                c.kill()
+        children.stop_all(procs)
     return {
         "checkpoint": str(Path(req.checkpoint).resolve()),
         "training": training_record(str(Path(req.checkpoint).resolve())),

@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from deploy import children
 from trainer.presets import PRESETS, Preset
 from trainer.seeds import dataset_scenarios, merge
 
@@ -201,7 +202,7 @@ def train(req: TrainRequest, echo=print) -> Path:
             "command": cmd,
         },
     )
-    proc = subprocess.Popen(
+    proc = children.popen(  # lerobot-train gets SIGTERM should this command be killed
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
     )
     assert proc.stdout is not None

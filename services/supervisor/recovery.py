@@ -89,8 +89,12 @@ class RecoveryRun:
         subs = self._subscribe()
         try:
             stage = Stage(self.doc.get("from_stage", "pick"))
+            # a fresh recovery takes a free robot; one an operator hands over (from_stage,
+            # a handback) takes it from the operator's bridge
+            preempt = stage != Stage.PICK
             while True:
-                refused = self._start_policy(ckpt, lockstep)
+                refused = self._start_policy(ckpt, lockstep, preempt)
+                preempt = True
                 if refused is not None:
                     return "failed", refused
                 sup.set_state(self.doc, "running")
@@ -102,11 +106,13 @@ class RecoveryRun:
             for s in subs:
                 s.close()
 
-    def _start_policy(self, ckpt: str, lockstep: bool) -> str | None:
+    def _start_policy(self, ckpt: str, lockstep: bool, preempt: bool) -> str | None:
         """Claim control for the policy and start it; the reason it could not, or None."""
         sup, rid = self.sup, self.rid
         claim = ControlRequest(
-            action=ControlAction.CLAIM, client_id=self.policy_id, source=CommandSource.POLICY
+            action=ControlAction.PREEMPT if preempt else ControlAction.CLAIM,
+            client_id=self.policy_id,
+            source=CommandSource.POLICY,
         )
         reply = query(sup.z, keys.control(rid), claim, ControlReply, timeout=5.0)
         if not reply.ok:
@@ -263,7 +269,7 @@ class RecoveryRun:
     def _hand_to_teleop(self) -> None:
         """Control to the teleop bridge, so operators never need to claim it themselves."""
         req = ControlRequest(
-            action=ControlAction.CLAIM,
+            action=ControlAction.PREEMPT,  # from the policy
             client_id=keys.teleop_client_id(self.rid),
             source=CommandSource.TELEOP,
         )

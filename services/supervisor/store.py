@@ -30,7 +30,7 @@ class RecoveryStore:
     def mark_interrupted(self) -> list[str]:
         """Active records of a previous run: interrupted (the robot was left holding)."""
         out = []
-        for doc in self.list():
+        for doc in self.active():  # all of them, however many records came after
             if doc["state"] in ACTIVE:
                 doc["state"] = "interrupted"
                 doc["reason"] = "supervisor restarted during the recovery; the robot holds"
@@ -63,11 +63,20 @@ class RecoveryStore:
             rows = self._db.execute(q, (*args, limit)).fetchall()
         return [json.loads(r[0]) for r in rows]
 
+    def active(self, robot_id: str | None = None) -> list[dict]:
+        """Records still pending, running or escalated, newest first, by the state column."""
+        q = f"SELECT doc FROM recoveries WHERE state IN ({','.join('?' * len(ACTIVE))})"
+        args: tuple = ACTIVE
+        if robot_id:
+            q += " AND robot_id=?"
+            args = (*ACTIVE, robot_id)
+        with self._lock:
+            rows = self._db.execute(q + " ORDER BY created_ns DESC", args).fetchall()
+        return [json.loads(r[0]) for r in rows]
+
     def active_for(self, robot_id: str) -> dict | None:
-        for doc in self.list(robot_id):
-            if doc["state"] in ACTIVE:
-                return doc
-        return None
+        found = self.active(robot_id)
+        return found[0] if found else None
 
     def close(self) -> None:
         with self._lock:

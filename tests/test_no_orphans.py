@@ -1,0 +1,77 @@
+"""A command that starts a stack leaves nothing running when it is SIGKILLed (issue 19):
+its `finally` never runs, so each child must notice its parent's death by itself."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import psutil
+import pytest
+
+from tests.conftest import ROOT, free_port
+from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
+
+
+def _command(what: str, tmp_path, ckpt) -> tuple[list[str], list[str]]:
+    """argv, and the module names that must be running before the kill."""
+    port, zport = str(free_port()), str(free_port())
+    py = [sys.executable, "-m"]
+    if what == "deploy up":
+        argv = [*py, "deploy", "up", "--clock", "lockstep", "--no-cameras", "--port", port,
+                "--router-port", zport, "--data", str(tmp_path),
+                "--checkpoint", str(ckpt)]  # fmt: skip
+        return argv, ["sim_robot", "services.supervisor", "services.policy_server"]
+    if what == "deploy demo":
+        argv = [*py, "deploy", "demo", "--out", str(tmp_path), "--checkpoint", str(ckpt),
+                "--port", port, "--router-port", zport]  # fmt: skip
+        return argv, ["sim_robot", "services.supervisor", "services.teleop"]
+    if what == "recorder collect":
+        argv = [*py, "recorder", "collect", "--episodes", "5", "--out", str(tmp_path)]
+        return argv, ["sim_robot", "services.teleop", "recorder"]
+    argv = [*py, "trainer", "eval", "--checkpoint", str(ckpt), "--trials", "20",
+            "--out", str(tmp_path / "e.json"), "--workers", "1"]  # fmt: skip
+    return argv, ["sim_robot", "services.policy_server"]
+
+
+def _cmdline(p: psutil.Process) -> str:
+    try:
+        return " ".join(p.cmdline())
+    except psutil.Error:
+        return ""  # gone meanwhile
+
+
+@pytest.mark.parametrize("what", ["deploy up", "deploy demo", "recorder collect", "trainer eval"])
+def test_sigkill_leaves_no_child_behind(what, tmp_path, checkpoint):  # noqa: F811
+    argv, wanted = _command(what, tmp_path, checkpoint)
+    env = {**os.environ, "PNR_API_TOKEN": "t"}
+    proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)  # fmt: skip
+    tree: list[psutil.Process] = []
+    try:
+        deadline = time.monotonic() + 240
+        while True:
+            assert proc.poll() is None, f"{what} exited with {proc.returncode} before the kill"
+            tree = psutil.Process(proc.pid).children(recursive=True)
+            lines = [_cmdline(p) for p in tree]
+            if all(any(f"-m {m} " in ln or ln.endswith(f"-m {m}") for ln in lines) for m in wanted):
+                break
+            assert time.monotonic() < deadline, f"{what} never started {wanted}: {lines}"
+            time.sleep(0.5)
+        time.sleep(3.0)  # its children have started their own (render workers)
+        tree = psutil.Process(proc.pid).children(recursive=True)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        _, alive = psutil.wait_procs(tree, timeout=30)
+        assert not alive, [p.cmdline() for p in alive]
+    finally:
+        for p in tree:  # never leave them to the next test
+            try:
+                p.kill()
+            except psutil.NoSuchProcess:
+                pass
+        if proc.poll() is None:
+            proc.kill()
