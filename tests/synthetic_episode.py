@@ -61,6 +61,7 @@ def write_episode(
     gap_s: tuple[str, float, float] | None = None,  # (stream, from_s, to_s) silent
     late_wrench_ms: float | None = None,  # one extra wrench sample this long after tick 10
     seed: int = 0,
+    outcome: str = "success",
 ) -> Path:
     """Write an episode the way the recorder does (JSON messages, metadata)."""
     w = EpisodeWriter(path)
@@ -122,7 +123,7 @@ def write_episode(
     )
     for st, key, model, data in sorted(msgs, key=lambda m: m[0]):
         w.add(key, model, data, st, st)
-    w.metadata("episode", {"robot_id": RID, "outcome": "success", "operator": "synthetic"})
+    w.metadata("episode", {"robot_id": RID, "outcome": outcome, "operator": "synthetic"})
     w.finish()
     return path
 

@@ -31,6 +31,7 @@ def _train(*args: str) -> subprocess.CompletedProcess:
 def ftact_dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("trainer")
     srcs = [syn.write_episode(root / f"ep{i}.mcap", 2.0, seed=i) for i in range(2)]
+    srcs.append(syn.write_episode(root / "gave-up.mcap", 2.0, seed=2, outcome="failure"))
     out = root / "ds"
     convert(srcs, ConvertOptions(out=out, image_size=(32, 32), progress=False))
     return out
@@ -55,8 +56,11 @@ def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
     assert run["variant"] == "ftact"
     assert run["amp"] == config["use_amp"] == use_amp("auto", "cpu")  # as lerobot was told
     assert run["step"] == 20 and run["invocations"] == 1 and run["finished"]
-    assert run["episodes"] == 2 and run["frames"] > 0 and run["wall_s"] > run["train_s"] > 0
-    assert run["scenarios"] == {"trained": [0, 1]}  # the scenes it learnt from (seed checks)
+    assert run["episodes"] == 3 and run["frames"] > 0 and run["wall_s"] > run["train_s"] > 0
+    assert run["failed_episodes_left_out"] == 1  # the failed demonstration is not imitated
+    lerobot_cfg = json.loads((model / "train_config.json").read_text())
+    assert lerobot_cfg["dataset"]["episodes"] == [0, 1]
+    assert run["scenarios"] == {"trained": [0, 1, 2]}  # every scene in the data (seed checks)
 
     # as if the run had gone on past its checkpoint at 20 and been killed at 25
     with open(out / "loss.csv", "a") as f:

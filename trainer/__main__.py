@@ -48,6 +48,13 @@ def train_cmd(
             "preset's (small: on).",
         ),
     ] = None,
+    include_failed: Annotated[
+        bool,
+        typer.Option(
+            "--include-failed",
+            help="Also learn from episodes recorded as failures (default: successful only).",
+        ),
+    ] = False,
 ) -> None:
     """Train FTACT or the ACT baseline with stock lerobot-train and a preset."""
     from trainer.train import TrainError, TrainRequest, train
@@ -69,6 +76,7 @@ def train_cmd(
         resume=resume,
         seed=seed,
         augment=augment,
+        include_failed=include_failed,
     )
     signal.signal(signal.SIGTERM, raise_interrupt)  # stop lerobot-train with it
     try:

@@ -186,11 +186,14 @@ def training_table(evals: list[dict]) -> str:
         if wall_s and rec.get("invocations", 1) > 1:
             times += f" ({rec['invocations']} runs)"
         device = rec.get("device", "-") + (" (bf16 autocast)" if rec.get("amp") else "")
+        episodes = str(rec.get("episodes", "-"))
+        if rec.get("failed_episodes_left_out"):
+            episodes += f" ({rec['failed_episodes_left_out']} failed left out)"
         lines.append(
             f"| {policy_name(ev)} | `{shown(ev['checkpoint'])}` "
             f"| `{shown(rec.get('dataset', '-'))}` "
             f"({rec.get('layout', '-')}, {'x'.join(map(str, rec.get('image_size', [])))}) | "
-            f"{rec.get('episodes', '-')} / {rec.get('frames', '-')} | {rec.get('step', '-')} | "
+            f"{episodes} / {rec.get('frames', '-')} | {rec.get('step', '-')} | "
             f"{times} | {device} |"
         )
     return "\n".join(lines)

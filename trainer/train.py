@@ -44,6 +44,7 @@ class TrainRequest:
     seed: int = 1000
     parent_scenarios: dict | None = None  # a fine-tune: the scenes its parent learnt from
     augment: bool | None = None  # image augmentation; None: the preset's choice
+    include_failed: bool = False  # learn from failed demonstrations too (kept, marked)
 
 
 class TrainError(Exception):
@@ -60,6 +61,22 @@ def dataset_layout(root: Path) -> dict:
 def dataset_size(root: Path) -> dict:
     info = json.loads((root / "meta" / "info.json").read_text())
     return {"episodes": info["total_episodes"], "frames": info["total_frames"]}
+
+
+def learnable_episodes(root: Path, include_failed: bool) -> tuple[list[int] | None, int]:
+    """Episode indices to train on (None: all of them), and how many were left out.
+    A demonstration recorded as a failure (a scripted mistake, an operator who gave up)
+    is kept in the dataset for the detectors, but a policy should not imitate it."""
+    path = root / "meta" / "pnr_episodes.jsonl"
+    if include_failed or not path.is_file():
+        return None, 0
+    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    keep = [r["episode_index"] for r in records if r.get("outcome") != "failure"]
+    if len(keep) == len(records):
+        return None, 0
+    if not keep:
+        raise TrainError(f"every episode of {root} is a failure: nothing to learn from")
+    return keep, len(records) - len(keep)
 
 
 def imagenet_weights_available() -> bool:
@@ -102,6 +119,11 @@ def resume_config(out: Path) -> Path:
     return out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
 
 
+def episodes_arg(req: TrainRequest) -> list[str]:
+    keep, _ = learnable_episodes(req.dataset, req.include_failed)
+    return [] if keep is None else [f"--dataset.episodes=[{','.join(map(str, keep))}]"]
+
+
 def lerobot_args(
     req: TrainRequest, preset: Preset, device: str, layout: str, amp: bool
 ) -> list[str]:
@@ -111,10 +133,17 @@ def lerobot_args(
             raise TrainError(f"nothing to resume: {cfg} does not exist")
         extra = [f"--steps={req.steps}"] if req.steps else []
         # the dataset given now: the same folder grown (interventions), or its copy
-        return ["--resume=true", f"--config_path={cfg}", f"--dataset.root={req.dataset}", *extra]
+        return [
+            "--resume=true",
+            f"--config_path={cfg}",
+            f"--dataset.root={req.dataset}",
+            *episodes_arg(req),
+            *extra,
+        ]
     args = [
         f"--dataset.repo_id={req.repo_id}",
         f"--dataset.root={req.dataset}",
+        *episodes_arg(req),
         "--policy.type=act",
         f"--policy.device={device}",
         f"--policy.use_amp={'true' if amp else 'false'}",
@@ -192,6 +221,7 @@ def train(req: TrainRequest, echo=print) -> Path:
             "preset": preset.name,
             "dataset": str(req.dataset.resolve()),
             **dataset_size(req.dataset),
+            "failed_episodes_left_out": learnable_episodes(req.dataset, req.include_failed)[1],
             "layout": layout,
             "image_size": meta["image_size"],
             # every scene it learnt from, so an evaluation can keep clear of them
