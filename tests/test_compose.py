@@ -353,3 +353,51 @@ def test_each_identity_may_do_only_its_job(secured_stack):
     finally:
         for z in (reader, console, recorder):
             z.close()
+
+
+def test_fuzz_from_every_identity_stops_nothing(secured_stack, tmp_path):
+    """test_fuzz's payloads on every key and queryable, from each store identity in turn,
+    through the secured router: what the ACL lets through is refused and counted by the
+    service it reaches, and no service dies or restarts (issue 19)."""
+    import random
+
+    from deploy.secrets import USERS
+    from services.fabric import LivelinessWatcher
+    from tests.samples import all_messages
+    from tests.test_fuzz import _latest_status, crafted
+
+    base, token, session, data = secured_stack
+    rng = random.Random(19)
+    samples = {type(m): m for m in all_messages()}
+    reader = session("reader")
+    try:
+        watch = LivelinessWatcher(reader)
+        assert watch.wait_for("sim_robot", RID, timeout=60)
+        before = _latest_status(reader).rejected_commands
+        for user in USERS:
+            z = session(user)
+            try:
+                for topic in keys.TOPICS:
+                    payloads = crafted(topic.model, samples[topic.model])[:25]
+                    payloads += [rng.randbytes(rng.randint(1, 2000)) for _ in range(5)]
+                    for p in payloads:
+                        z.put(topic.key(RID), p)
+                for key_of, req_model, _reply in keys.QUERYABLES.values():
+                    for p in crafted(req_model, samples[req_model])[:3]:
+                        list(z.get(key_of(RID), payload=p, timeout=0.5))
+            finally:
+                z.close()
+        time.sleep(2.0)
+        for kind, ident in (("sim_robot", RID), ("recorder", RID), ("teleop", RID),
+                            ("policy_server", "policy-server")):  # fmt: skip
+            assert watch.is_alive(kind, ident), f"{kind} {ident} is gone"
+        auth = {"Authorization": f"Bearer {token}"}
+        assert httpx.get(f"{base}/v1/robots", headers=auth, timeout=10).status_code == 200
+        after = _latest_status(reader)
+        assert after.rejected_commands > before  # teleop's and the policy's bad commands
+        restarted = [f.name for f in (tmp_path / "logs").glob("*.log")
+                     if "restart 1" in f.read_text()]  # fmt: skip
+        assert not restarted, restarted
+        watch.close()
+    finally:
+        reader.close()
