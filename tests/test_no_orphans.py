@@ -75,3 +75,32 @@ def test_sigkill_leaves_no_child_behind(what, tmp_path, checkpoint):  # noqa: F8
                 pass
         if proc.poll() is None:
             proc.kill()
+
+
+def test_an_eval_that_fails_after_its_stack_started_stops_it(tmp_path, checkpoint):  # noqa: F811
+    import shutil
+
+    broken = tmp_path / "broken"
+    shutil.copytree(checkpoint, broken)
+    (broken / "model.safetensors").write_bytes(b"not a model")  # the server cannot load it
+    argv = [sys.executable, "-m", "trainer", "eval", "--checkpoint", str(broken), "--trials",
+            "2", "--out", str(tmp_path / "e.json")]  # fmt: skip
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)  # fmt: skip
+    seen: dict[int, psutil.Process] = {}
+    lines: list[str] = []
+    while proc.poll() is None:  # every process the eval started while it ran
+        try:
+            for p in psutil.Process(proc.pid).children(recursive=True):
+                if p.pid not in seen:
+                    seen[p.pid] = p
+                    lines.append(_cmdline(p))
+        except psutil.NoSuchProcess:
+            break
+        time.sleep(0.2)
+    out = proc.communicate(timeout=60)[0]
+    assert proc.returncode != 0 and "refused" in out, out[-2000:]
+    started = " | ".join(lines)
+    assert "sim_robot" in started and "services.policy_server" in started, started
+    _, alive = psutil.wait_procs(list(seen.values()), timeout=30)
+    assert not alive, [_cmdline(p) for p in alive]
