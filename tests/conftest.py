@@ -71,14 +71,9 @@ def queued(sub) -> list:
 
 
 def stop(proc: subprocess.Popen[str], timeout: float = 10.0) -> int | None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
+    from deploy import children
+
+    return children.stop(proc, timeout)  # SIGTERM, SIGKILL after timeout
 
 
 def router_process() -> Iterator[str]:
