@@ -13,6 +13,10 @@ from rich.console import Console
 from services.fabric.cli import ConfigOpt, ConnectOpt, ListenOpt, setup_logging, zenoh_overrides
 
 DEMO_OUT = Path("data/demo")
+RobotsOpt = Annotated[
+    list[str] | None,
+    typer.Option("--robot", help="A robot of the store (repeat; default ghost-01)."),
+]
 app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
 
 
@@ -24,17 +28,47 @@ def acl(
     matrix: Annotated[
         bool, typer.Option("--matrix", help="Print the identity matrix (Markdown) instead.")
     ] = False,
+    robot: RobotsOpt = None,
 ) -> None:
     """Write the store router's config with its deny-by-default access control, and the
     identity matrix in docs/ARCHITECTURE.md, both from the identity table in deploy/acl.py."""
-    from deploy.acl import DOCS_ARCHITECTURE, matrix_markdown, router_conf, write_matrix_into
+    from deploy.acl import (
+        DEFAULT_ROBOTS,
+        DOCS_ARCHITECTURE,
+        matrix_markdown,
+        router_conf,
+        write_matrix_into,
+    )
 
     if matrix:
         typer.echo(matrix_markdown())
         return
-    out.write_text(router_conf())
+    robots = tuple(robot) if robot else DEFAULT_ROBOTS
+    try:
+        out.write_text(router_conf(robots))
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from err
     write_matrix_into(DOCS_ARCHITECTURE)
-    typer.echo(f"wrote {out} and the matrix in {DOCS_ARCHITECTURE}")
+    typer.echo(f"wrote {out} (robots {', '.join(robots)}) and the matrix in {DOCS_ARCHITECTURE}")
+
+
+@app.command()
+def robots(
+    robot_ids: Annotated[list[str], typer.Argument(help="The store's other robots' ids.")],
+    out: Annotated[Path, typer.Option(help="The compose override to write.")] = Path(
+        "deploy/docker-compose.robots.yml"
+    ),
+) -> None:
+    """Write a compose override with sim robot, recorder and teleop services for more
+    robots, each with its own Zenoh users (pair with `deploy secrets` and `deploy acl`
+    given the same --robot list)."""
+    from deploy.compose import override_yaml
+
+    try:
+        out.write_text(override_yaml(robot_ids))
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from err
+    typer.echo(f"wrote {out}: {3 * len(robot_ids)} services for {', '.join(robot_ids)}")
 
 
 @app.command()
@@ -159,11 +193,19 @@ def secrets_cmd(
     host: Annotated[
         list[str] | None, typer.Option(help="Router host names (default localhost, zenoh).")
     ] = None,
+    robot: RobotsOpt = None,
 ) -> None:
-    """Make the store router's TLS certificates and one Zenoh password per service."""
+    """Make the store router's TLS certificates and one Zenoh password per service (per
+    robot for the robot's own processes)."""
+    from deploy.acl import DEFAULT_ROBOTS
     from deploy.secrets import DEFAULT_HOSTS, make_secrets
 
-    users = make_secrets(out, tuple(host) if host else DEFAULT_HOSTS)
+    try:
+        users = make_secrets(
+            out, tuple(host) if host else DEFAULT_HOSTS, robots=tuple(robot or DEFAULT_ROBOTS)
+        )
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from err
     typer.echo(f"wrote {out}: ca.pem, router.pem/key, users.txt ({len(users)} users), compose.env")
 
 

@@ -7,13 +7,19 @@ asks, which liveliness tokens it declares and watches. From it come the router's
 matrix in docs/ARCHITECTURE.md and the tests. Everything a rule does not allow is
 denied, both ways: what a session sends (ingress) and what the router hands it
 (egress), so an identity can neither put on a key nor read one it has no business with.
+The robot's own processes (sim robot or driver, recorder, teleop bridge) get one user
+per robot, `kind@ROBOT_ID`, limited to that robot's keys; the store-wide services
+(policy server, supervisor, console, reader) one user each.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+import re
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+
+from schemas import keys
 
 ROUTER_CONF = Path(__file__).parent / "zenoh" / "router.json5"
 DOCS_ARCHITECTURE = Path(__file__).parents[1] / "docs" / "ARCHITECTURE.md"
@@ -35,15 +41,41 @@ VERBS: dict[str, list[tuple[tuple[str, ...], str]]] = {
 }
 
 
+ROBOT = "{rid}"  # in a per-robot identity's key expressions: its robot's id
+DEFAULT_ROBOTS = (keys.DEFAULT_ROBOT_ID,)  # the robot of deploy/docker-compose.yml
+
+
 @dataclass(frozen=True)
 class Identity:
-    """One Zenoh user: what its process does, by verb, as key expressions."""
+    """One Zenoh user: what its process does, by verb, as key expressions.
+
+    A per-robot identity is a template: each robot of the store gets its own user,
+    `NAME@ROBOT_ID`, whose key expressions name that robot only, so one robot's
+    password can neither speak for nor listen to another robot.
+    """
 
     name: str
     does: dict[str, tuple[str, ...]] = field(default_factory=dict)
     why: str = ""
+    per_robot: bool = False
+
+    def for_robot(self, rid: str) -> Identity:
+        keys.check_id(rid)
+        does = {v: tuple(k.replace(ROBOT, rid) for k in ks) for v, ks in self.does.items()}
+        return replace(self, name=user_of(self.name, rid), does=does, per_robot=False)
 
 
+def user_of(kind: str, rid: str) -> str:
+    """The Zenoh user of a per-robot process kind on one robot."""
+    return f"{kind}@{keys.check_id(rid)}"
+
+
+def password_env(user: str) -> str:
+    """The compose.env variable holding a user's password (ZENOH_PW_SIM_ROBOT_GHOST_01)."""
+    return "ZENOH_PW_" + re.sub(r"[^A-Za-z0-9]", "_", user).upper()
+
+
+R = f"robot/{ROBOT}"
 ROBOT_STREAMS = ("robot/*/state/**", "robot/*/camera/**", "robot/*/status")
 EVERY_ROBOT_KEY = ("robot/*/**", "teleop/*/**", "handover/*/**", "policy/*/**", "supervisor/*/**")
 
@@ -51,44 +83,47 @@ IDENTITIES: tuple[Identity, ...] = (
     Identity(
         "sim_robot",
         {
-            "publish": (*ROBOT_STREAMS, "robot/*/sim/truth"),
-            "subscribe": ("robot/*/cmd/joints",),
-            "serve": ("robot/*/control", "robot/*/sim/reset"),
-            "declare": ("alive/sim_robot/*",),
-            "watch": ("alive/sim_robot/**",),
+            "publish": (f"{R}/state/**", f"{R}/camera/**", f"{R}/status", f"{R}/sim/truth"),
+            "subscribe": (f"{R}/cmd/joints",),
+            "serve": (f"{R}/control", f"{R}/sim/reset"),
+            "declare": (f"alive/sim_robot/{ROBOT}",),
+            "watch": (f"alive/sim_robot/{ROBOT}",),
         },
         "the robot: its streams out, commands in, control and reset answered",
+        per_robot=True,
     ),
     Identity(
         "recorder",
         {
-            "subscribe": EVERY_ROBOT_KEY,
-            "declare": ("alive/recorder/*",),
-            "watch": ("alive/recorder/**",),
+            "subscribe": tuple(k.replace("*", ROBOT, 1) for k in EVERY_ROBOT_KEY),
+            "declare": (f"alive/recorder/{ROBOT}",),
+            "watch": (f"alive/recorder/{ROBOT}",),
         },
-        "reads a robot's every key; sends nothing",
+        "reads its robot's every key; sends nothing",
+        per_robot=True,
     ),
     Identity(
         "teleop",
         {
             "publish": (
-                "robot/*/cmd/joints",
-                "teleop/*/session",
-                "teleop/*/vr",
-                "handover/*/response",
+                f"{R}/cmd/joints",
+                f"teleop/{ROBOT}/session",
+                f"teleop/{ROBOT}/vr",
+                f"handover/{ROBOT}/response",
             ),  # fmt: skip
             "subscribe": (
-                "robot/*/state/**",
-                "robot/*/status",
-                "robot/*/sim/truth",
-                "teleop/*/vr",
-                "handover/*/request",
+                f"{R}/state/**",
+                f"{R}/status",
+                f"{R}/sim/truth",
+                f"teleop/{ROBOT}/vr",
+                f"handover/{ROBOT}/request",
             ),  # fmt: skip
-            "declare": ("alive/teleop/*", "alive/operator/*"),
-            "watch": ("alive/teleop/**",),
+            "declare": (f"alive/teleop/{ROBOT}", f"alive/operator/{ROBOT}"),
+            "watch": (f"alive/teleop/{ROBOT}",),
         },
-        "the VR bridge commands the robot it was handed; its scripted operator answers "
-        "handovers (sim truth is its eyes)",
+        "the VR bridge commands its robot when handed it; its scripted operator answers "
+        "that robot's handovers (sim truth is its eyes)",
+        per_robot=True,
     ),
     Identity(
         "policy_server",
@@ -144,10 +179,26 @@ IDENTITIES: tuple[Identity, ...] = (
 )
 
 
-def access_control() -> dict:
-    """The router's `access_control` section for IDENTITIES."""
+def identities(robots: tuple[str, ...] = DEFAULT_ROBOTS) -> list[Identity]:
+    """The store's users: each per-robot template once per robot, then the store-wide ones."""
+    if len(set(robots)) != len(robots) or not robots:
+        raise ValueError(f"robot ids must be distinct and at least one: {robots}")
+    per_robot = [i.for_robot(rid) for rid in robots for i in IDENTITIES if i.per_robot]
+    out = per_robot + [i for i in IDENTITIES if not i.per_robot]
+    envs = [password_env(i.name) for i in out]
+    if len(set(envs)) != len(envs):
+        raise ValueError(f"robot ids {robots} give two users the same password variable")
+    return out
+
+
+def users(robots: tuple[str, ...] = DEFAULT_ROBOTS) -> list[str]:
+    return [i.name for i in identities(robots)]
+
+
+def access_control(robots: tuple[str, ...] = DEFAULT_ROBOTS) -> dict:
+    """The router's `access_control` section for the store's robots."""
     rules, subjects, policies = [], [], []
-    for ident in IDENTITIES:
+    for ident in identities(robots):
         subjects.append({"id": ident.name, "usernames": [ident.name]})
         ids = []
         for verb, key_exprs in ident.does.items():
@@ -175,6 +226,7 @@ def access_control() -> dict:
 
 TEMPLATE = """// The store router: TLS only, a user/password per service, deny-by-default ACL.
 // GENERATED by `python -m deploy acl` from deploy/acl.py (IDENTITIES): edit that, not this.
+// Robots: ROBOTS (`python -m deploy acl --robot ID ...` for another store's robots).
 // Used by docker-compose (eclipse/zenoh) and, in the tests, by `python -m deploy router`.
 // Secrets come from `python -m deploy secrets --out deploy/secrets`, given to the router
 // container as compose secrets (/run/secrets/NAME).
@@ -197,18 +249,22 @@ TEMPLATE = """// The store router: TLS only, a user/password per service, deny-b
 """
 
 
-def router_conf() -> str:
-    block = json.dumps(access_control(), indent=2).replace("\n", "\n  ")
-    return TEMPLATE.replace("ACCESS_CONTROL", block)
+def router_conf(robots: tuple[str, ...] = DEFAULT_ROBOTS) -> str:
+    block = json.dumps(access_control(robots), indent=2).replace("\n", "\n  ")
+    return TEMPLATE.replace("ROBOTS", ", ".join(robots)).replace("ACCESS_CONTROL", block)
 
 
 def matrix_markdown() -> str:
-    """The matrix for docs/ARCHITECTURE.md: identity x verb -> key expressions."""
+    """The matrix for docs/ARCHITECTURE.md: identity x verb -> key expressions
+    (a per-robot identity as its template: one such user per robot)."""
     verbs = list(VERBS)
     lines = ["| identity | " + " | ".join(verbs) + " | why |", "|" + "---|" * (len(verbs) + 2)]
     for ident in IDENTITIES:
+        name = (
+            user_of(ident.name, "ROBOT").replace("ROBOT", ROBOT) if ident.per_robot else ident.name
+        )
         cells = [", ".join(f"`{k}`" for k in ident.does.get(v, ())) or "-" for v in verbs]
-        lines.append(f"| {ident.name} | " + " | ".join(cells) + f" | {ident.why} |")
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {ident.why} |")
     return "\n".join(lines)
 
 

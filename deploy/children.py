@@ -18,6 +18,7 @@ import os
 import signal
 import subprocess
 import sys
+from collections.abc import Callable
 
 PR_SET_PDEATHSIG = 1
 _libc = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
@@ -51,16 +52,24 @@ def kill_group(proc: subprocess.Popen) -> None:
             pass  # nothing left
 
 
-def stop(proc: subprocess.Popen, timeout_s: float = 15.0) -> int:
+def stop(
+    proc: subprocess.Popen, timeout_s: float = 15.0, on_event: Callable[[str], None] | None = None
+) -> int:
     """SIGTERM (the child stops its own children, finishing files), SIGKILL after
-    timeout_s, then SIGKILL to anything left in its group; the exit code."""
-    if proc.poll() is None:
+    timeout_s, then SIGKILL to anything left in its group; the exit code. `on_event`
+    hears what happened to a child that was still running."""
+    say = on_event or (lambda _text: None)
+    running = proc.poll() is None
+    if running:
         proc.terminate()
     try:
         proc.wait(timeout=timeout_s)
     except subprocess.TimeoutExpired:
+        say("did not stop in time; killed")
         proc.kill()
         proc.wait()
+    if running:
+        say(f"stopped (code {proc.returncode})")
     kill_group(proc)
     return proc.returncode
 

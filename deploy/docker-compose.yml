@@ -13,6 +13,10 @@
 # service the store's public CA certificate and its own password (environment). The
 # CA's private key (secrets/ca.key) is named nowhere here: it stays on the host that ran
 # `deploy secrets`. Images run as an unprivileged user.
+#
+# One robot, ghost-01: its sim robot, recorder and teleop bridge connect as its own
+# users (sim_robot@ghost-01, ...), which may touch only its keys. More robots: `python -m
+# deploy robots ID ...` writes an override with their services (docs/OPERATIONS.md).
 
 x-python: &python
   build: { context: .., dockerfile: deploy/Dockerfile }
@@ -41,8 +45,8 @@ services:
       PNR_SIM_ZENOH__MODE: client
       PNR_SIM_ZENOH__CONNECT: '["tls/zenoh:7447"]'
       PNR_SIM_ZENOH__TLS_ROOT_CA: /run/secrets/store_ca
-      PNR_SIM_ZENOH__USERNAME: sim_robot
-      PNR_SIM_ZENOH__PASSWORD: ${ZENOH_PW_SIM_ROBOT:?run python -m deploy secrets}
+      PNR_SIM_ZENOH__USERNAME: sim_robot@ghost-01
+      PNR_SIM_ZENOH__PASSWORD: ${ZENOH_PW_SIM_ROBOT_GHOST_01:?run python -m deploy secrets}
     healthcheck:
       test: ["CMD", "python", "-m", "deploy", "health", "sim_robot", "ghost-01", "--settings-of", "sim_robot"]
       interval: 15s
@@ -57,8 +61,8 @@ services:
       PNR_REC_ZENOH__MODE: client
       PNR_REC_ZENOH__CONNECT: '["tls/zenoh:7447"]'
       PNR_REC_ZENOH__TLS_ROOT_CA: /run/secrets/store_ca
-      PNR_REC_ZENOH__USERNAME: recorder
-      PNR_REC_ZENOH__PASSWORD: ${ZENOH_PW_RECORDER:?run python -m deploy secrets}
+      PNR_REC_ZENOH__USERNAME: recorder@ghost-01
+      PNR_REC_ZENOH__PASSWORD: ${ZENOH_PW_RECORDER_GHOST_01:?run python -m deploy secrets}
     stop_grace_period: 30s   # the episode file is finished on SIGTERM
     healthcheck:
       test: ["CMD", "python", "-m", "deploy", "health", "recorder", "ghost-01", "--settings-of", "recorder"]
@@ -75,8 +79,8 @@ services:
       PNR_TELEOP_ZENOH__MODE: client
       PNR_TELEOP_ZENOH__CONNECT: '["tls/zenoh:7447"]'
       PNR_TELEOP_ZENOH__TLS_ROOT_CA: /run/secrets/store_ca
-      PNR_TELEOP_ZENOH__USERNAME: teleop
-      PNR_TELEOP_ZENOH__PASSWORD: ${ZENOH_PW_TELEOP:?run python -m deploy secrets}
+      PNR_TELEOP_ZENOH__USERNAME: teleop@ghost-01
+      PNR_TELEOP_ZENOH__PASSWORD: ${ZENOH_PW_TELEOP_GHOST_01:?run python -m deploy secrets}
     healthcheck:
       test: ["CMD", "python", "-m", "deploy", "health", "teleop", "ghost-01", "--settings-of", "services.teleop"]
       interval: 15s

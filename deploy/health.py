@@ -5,6 +5,7 @@ from __future__ import annotations
 from pydantic_settings import SettingsConfigDict
 
 from deploy.stack import ENV_PREFIX
+from schemas import keys
 from services.fabric import LivelinessWatcher, open_session
 from services.fabric.settings import ProcessSettings
 
@@ -23,7 +24,8 @@ def settings_for(module: str) -> ProcessSettings:
 def is_alive(kind: str, ident: str, module: str = "deploy", timeout: float = 5.0) -> bool:
     z = open_session(settings_for(module).zenoh)
     try:
-        watcher = LivelinessWatcher(z)
+        # just this token: an identity may watch only its own (deploy/acl.py)
+        watcher = LivelinessWatcher(z, keys.alive(kind, ident))
         try:
             return watcher.wait_for(kind, ident, timeout=timeout)
         finally:

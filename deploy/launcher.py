@@ -166,20 +166,10 @@ class Launcher:
         return codes
 
     def _stop_child(self, child: Child) -> int | None:
-        proc = child.proc
-        if proc is None:
+        if child.proc is None:
             return None
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=self.stop_timeout_s)
-            except subprocess.TimeoutExpired:
-                self.on_event(child.service.name, "did not stop in time; killed")
-                proc.kill()
-                proc.wait()
-            self.on_event(child.service.name, f"stopped (code {proc.returncode})")
-        children.kill_group(proc)  # what it started and left behind
-        return proc.returncode
+        name = child.service.name
+        return children.stop(child.proc, self.stop_timeout_s, lambda x: self.on_event(name, x))
 
     def __enter__(self) -> Launcher:
         return self

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import logging
-import os
 import signal
 import threading
 
 from services.fabric import ZenohSettings, declare_alive, open_session
+from services.fabric.cli import exit_within
 
 log = logging.getLogger(__name__)
 
@@ -27,9 +27,7 @@ def run_router(zenoh: ZenohSettings, router_id: str = "router") -> None:
     finally:
         # nothing to save here: a close that hangs (its clients going at the same moment,
         # as when the command that started the stack is killed) must not keep the port
-        hard = threading.Timer(5.0, os._exit, args=(0,))
-        hard.daemon = True
-        hard.start()
+        exit_within(5.0)
         token.undeclare()
         session.close()
         log.info("router %s stopped", router_id)

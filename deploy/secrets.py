@@ -4,7 +4,9 @@ password per service, and the env file compose reads them from.
 `python -m deploy secrets --out deploy/secrets` writes:
   ca.pem, ca.key          the store's CA (keep ca.key off the robots)
   router.pem, router.key  the router's certificate, valid for --host names
-  users.txt               user:password lines, the router's usrpwd dictionary
+  users.txt               user:password lines, the router's usrpwd dictionary: one user
+                          per store service and, per robot, sim_robot@ID, recorder@ID,
+                          teleop@ID (deploy/acl.py)
   compose.env             ZENOH_PW_<USER>=..., PNR_API_TOKEN and PNR_API_READ_TOKEN for
                           docker-compose --env-file
 Uses the openssl command line. Secret files are mode 0600 whatever was there before
@@ -20,8 +22,8 @@ import secrets
 import subprocess
 from pathlib import Path
 
-# one Zenoh user per service; deploy/zenoh/router.json5's access control names them
-USERS = ("sim_robot", "recorder", "teleop", "policy_server", "supervisor", "console", "reader")
+from deploy.acl import DEFAULT_ROBOTS, password_env, users
+
 DEFAULT_HOSTS = ("localhost", "zenoh", "127.0.0.1")
 
 
@@ -31,16 +33,22 @@ def _openssl(*args: str) -> None:
         raise RuntimeError(f"openssl {args[0]} failed: {proc.stderr.strip()}")
 
 
-def make_secrets(out: Path, hosts: tuple[str, ...] = DEFAULT_HOSTS, days: int = 825) -> dict:
+def make_secrets(
+    out: Path,
+    hosts: tuple[str, ...] = DEFAULT_HOSTS,
+    days: int = 825,
+    robots: tuple[str, ...] = DEFAULT_ROBOTS,
+) -> dict:
     """Write the files listed in the module docstring; returns {user: password}."""
+    names = users(robots)  # refuses bad or clashing robot ids before anything is written
     old = os.umask(0o077)  # openssl's keys are private from their first byte
     try:
-        return _make(out, hosts, days)
+        return _make(out, hosts, days, names)
     finally:
         os.umask(old)
 
 
-def _make(out: Path, hosts: tuple[str, ...], days: int) -> dict:
+def _make(out: Path, hosts: tuple[str, ...], days: int, names: list[str]) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("ca.key", "router.key"):  # openssl keeps an existing file's mode
         (out / stale).unlink(missing_ok=True)
@@ -96,9 +104,9 @@ def _make(out: Path, hosts: tuple[str, ...], days: int) -> dict:
     )
     csr.unlink()
     ext.unlink()
-    passwords = {u: secrets.token_urlsafe(18) for u in USERS}
+    passwords = {u: secrets.token_urlsafe(18) for u in names}
     _private(out / "users.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()))
-    env = "".join(f"ZENOH_PW_{u.upper()}={p}\n" for u, p in passwords.items())
+    env = "".join(f"{password_env(u)}={p}\n" for u, p in passwords.items())
     _private(
         out / "compose.env",
         env + f"PNR_API_TOKEN={secrets.token_urlsafe(24)}\n"

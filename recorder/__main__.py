@@ -15,6 +15,7 @@ from services.fabric.cli import (
     ListenOpt,
     ModeOpt,
     RobotIdOpt,
+    exit_within,
     raise_interrupt,
     setup_logging,
     zenoh_overrides,
@@ -55,6 +56,8 @@ def record(
     try:
         files = rec.run(s.duration_s)
     finally:
+        rec.stop()  # every file finished (again, if run() got that far) ...
+        exit_within(10.0)  # ... so a Zenoh close that hangs may not keep the process
         rec.close()
     for f in files:
         print(f)

@@ -203,7 +203,7 @@ def test_compose_services_recover_on_the_secured_router(secured_stack):
     base, token, session, data = secured_stack
     with pytest.raises(Exception, match="(?i)unable to connect|connect"):
         session("console", "wrong-password").close()
-    observer, intruder = session("recorder"), session("console")
+    observer, intruder = session(f"recorder@{RID}"), session("console")
     try:
         seen = TypedSubscriber(
             observer, keys.cmd_joints(RID), s.JointCommand, handler="queue", capacity=100_000
@@ -286,9 +286,10 @@ def test_the_router_config_is_the_generated_matrix():
     from deploy.acl import DOCS_ARCHITECTURE, matrix_markdown
 
     assert matrix_markdown() in DOCS_ARCHITECTURE.read_text(), "run: python -m deploy acl"
-    from deploy.secrets import USERS
+    from deploy.acl import identities, users
 
-    assert {i.name for i in IDENTITIES} == set(USERS)  # every user has a row, and only them
+    assert users() == [i.name for i in identities()]  # the secrets make exactly these
+    assert {i.name for i in IDENTITIES} == {u.split("@")[0] for u in users()}
 
 
 def test_each_identity_may_do_only_its_job(secured_stack):
@@ -298,7 +299,7 @@ def test_each_identity_may_do_only_its_job(secured_stack):
     from services.fabric import LivelinessWatcher
 
     base, token, session, data = secured_stack
-    reader, console, recorder = session("reader"), session("console"), session("recorder")
+    reader, console, recorder = session("reader"), session("console"), session(f"recorder@{RID}")
     try:
         watch = LivelinessWatcher(reader)
         assert watch.wait_for("sim_robot", RID, timeout=60)  # the real ones are seen
@@ -361,7 +362,7 @@ def test_fuzz_from_every_identity_stops_nothing(secured_stack, tmp_path):
     service it reaches, and no service dies or restarts (issue 19)."""
     import random
 
-    from deploy.secrets import USERS
+    from deploy.acl import users
     from services.fabric import LivelinessWatcher
     from tests.samples import all_messages
     from tests.test_fuzz import _latest_status, crafted
@@ -374,7 +375,7 @@ def test_fuzz_from_every_identity_stops_nothing(secured_stack, tmp_path):
         watch = LivelinessWatcher(reader)
         assert watch.wait_for("sim_robot", RID, timeout=60)
         before = _latest_status(reader).rejected_commands
-        for user in USERS:
+        for user in users():
             z = session(user)
             try:
                 for topic in keys.TOPICS:
@@ -401,3 +402,112 @@ def test_fuzz_from_every_identity_stops_nothing(secured_stack, tmp_path):
         watch.close()
     finally:
         reader.close()
+
+
+OTHER = "ghost-02"
+
+
+def test_a_robots_users_reach_only_that_robot(tmp_path):
+    """Two robots in one store: each robot's own users (sim_robot@ID, recorder@ID,
+    teleop@ID) neither speak for nor listen to the other robot, on a real TLS router
+    with the generated per-robot access control (issue 19, "per identity and per robot")."""
+    import sys
+
+    from deploy.acl import router_conf
+    from deploy.compose import override_yaml
+    from services.fabric import LivelinessWatcher
+
+    robots = (RID, OTHER)
+    sec = tmp_path / "secrets"
+    creds = make_secrets(sec, robots=robots)
+    zport = free_port()
+    subst = {
+        "/run/secrets/router_cert": str(sec / "router.pem"),
+        "/run/secrets/router_key": str(sec / "router.key"),
+        "/run/secrets/zenoh_users": str(sec / "users.txt"),
+    }
+    conf = tmp_path / "router.json5"
+    conf.write_text(_local(router_conf(robots), subst))
+    settings = {
+        user: ZenohSettings(mode="client", connect=[f"tls/localhost:{zport}"],
+                            tls_root_ca=sec / "ca.pem", username=user, password=pw)
+        for user, pw in creds.items()
+    }  # fmt: skip
+    launcher = Launcher(
+        [Service("router", "deploy", ("router", "--listen", f"tls/127.0.0.1:{zport}"),
+                 env={"ZENOH_CONFIG": str(conf)})],
+        tmp_path / "logs",
+    )  # fmt: skip
+    launcher.start(ready_timeout_s=60)
+    z = {u: open_session(settings[u]) for u in
+         (f"sim_robot@{RID}", f"sim_robot@{OTHER}", f"recorder@{RID}", f"recorder@{OTHER}",
+          f"teleop@{RID}", f"teleop@{OTHER}", "supervisor")}  # fmt: skip
+    try:
+        got: dict[str, list[bytes]] = {k: [] for k in ("a_state", "leak", "b_state", "a_cmd")}
+
+        def into(name):
+            return lambda smp: got[name].append(smp.payload.to_bytes())
+
+        subs = [
+            z[f"recorder@{RID}"].declare_subscriber(keys.joints(RID), into("a_state")),
+            z[f"recorder@{OTHER}"].declare_subscriber(keys.joints(RID), into("leak")),
+            z[f"recorder@{OTHER}"].declare_subscriber(keys.joints(OTHER), into("b_state")),
+            z[f"sim_robot@{RID}"].declare_subscriber(keys.cmd_joints(RID), into("a_cmd")),
+        ]
+        watch = LivelinessWatcher(z["supervisor"])
+        time.sleep(1.0)
+        z[f"sim_robot@{OTHER}"].put(keys.joints(RID), b"B speaking for A")
+        z[f"sim_robot@{RID}"].put(keys.joints(RID), b"A")
+        z[f"sim_robot@{OTHER}"].put(keys.joints(OTHER), b"B")
+        z[f"teleop@{OTHER}"].put(keys.cmd_joints(RID), b"B's teleop commanding A")
+        z[f"teleop@{RID}"].put(keys.cmd_joints(RID), b"A's teleop")
+        tokens = [
+            z[f"sim_robot@{OTHER}"].liveliness().declare_token(keys.alive("sim_robot", RID)),
+            z[f"sim_robot@{OTHER}"].liveliness().declare_token(keys.alive("sim_robot", OTHER)),
+        ]
+        assert watch.wait_for("sim_robot", OTHER, timeout=10)  # its own token is seen
+        time.sleep(1.5)
+        assert got == {"a_state": [b"A"], "leak": [], "b_state": [b"B"], "a_cmd": [b"A's teleop"]}
+        assert not watch.is_alive("sim_robot", RID)  # B may not pretend to be A
+        # the container health check works under the robot's own identity, and only there
+        token = z[f"sim_robot@{RID}"].liveliness().declare_token(keys.alive("sim_robot", RID))
+        for user, want in ((f"sim_robot@{RID}", 0), (f"sim_robot@{OTHER}", 1)):
+            env = {
+                **{k: v for k, v in os.environ.items() if not k.startswith("PNR_SIM_")},
+                "PNR_SIM_ZENOH__MODE": "client",
+                "PNR_SIM_ZENOH__CONNECT": f'["tls/localhost:{zport}"]',
+                "PNR_SIM_ZENOH__TLS_ROOT_CA": str(sec / "ca.pem"),
+                "PNR_SIM_ZENOH__USERNAME": user,
+                "PNR_SIM_ZENOH__PASSWORD": creds[user],
+            }
+            health = subprocess.run(
+                [sys.executable, "-m", "deploy", "health", "sim_robot", RID,
+                 "--settings-of", "sim_robot", "--timeout", "3"],
+                cwd=ROOT, env=env, capture_output=True, text=True, timeout=60,
+            )  # fmt: skip
+            assert health.returncode == want, (user, health.stdout, health.stderr)
+        for x in (*subs, *tokens, token):
+            x.undeclare()
+        watch.close()
+    finally:
+        for s_ in z.values():
+            s_.close()
+        launcher.stop()
+    # the compose override for the second robot runs its services as its own users
+    override = tmp_path / "robots.yml"
+    override.write_text(override_yaml([OTHER]))
+    env = _env_file(sec / "compose.env")
+    ok = subprocess.run(
+        [_compose(), "-f", str(COMPOSE), "-f", str(override), "config"],
+        capture_output=True, text=True,
+        env={k: v for k, v in os.environ.items() if not k.startswith(("ZENOH_PW", "PNR_API"))}
+        | env,
+    )  # fmt: skip
+    assert ok.returncode == 0, ok.stderr
+    doc = yaml.safe_load(ok.stdout)["services"]
+    sim = doc[f"sim_robot-{OTHER}"]
+    assert sim["command"][sim["command"].index("--robot-id") + 1] == OTHER
+    assert sim["environment"]["PNR_SIM_ZENOH__USERNAME"] == f"sim_robot@{OTHER}"
+    assert sim["environment"]["PNR_SIM_ZENOH__PASSWORD"] == creds[f"sim_robot@{OTHER}"]
+    assert doc[f"teleop-{OTHER}"]["environment"]["PNR_TELEOP_ZENOH__USERNAME"] == f"teleop@{OTHER}"
+    assert doc["sim_robot"]["environment"]["PNR_SIM_ZENOH__USERNAME"] == f"sim_robot@{RID}"

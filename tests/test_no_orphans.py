@@ -46,7 +46,9 @@ def _cmdline(p: psutil.Process) -> str:
 
 COLLECT_HANG = pytest.mark.xfail(
     reason="seen once in CI (2026-12-16): the recorder outlived a SIGKILLed collect by 30 s "
-    "after its death signal, like the router whose Zenoh close hung; not yet found",
+    "after its death signal, like the router whose Zenoh close hung. The recorder now ends "
+    "itself 10 s after its files are finished (exit_within); kept non-strict until CI "
+    "runs show the hang gone",
     strict=False,
 )
 

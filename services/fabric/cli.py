@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
+import threading
 from typing import Annotated
 
 import typer
@@ -46,6 +48,16 @@ def setup_logging(level: str = "info") -> None:
         level=getattr(logging, level.upper(), logging.INFO),
         format="%(asctime)s %(levelname)s %(name)s %(message)s",
     )
+
+
+def exit_within(deadline_s: float = 5.0) -> None:
+    """End the process `deadline_s` from now, whatever still runs. For a command's last
+    clean-up, once its files are finished: a Zenoh close can hang when the router goes at
+    the same moment (the command that started the stack was killed), and so can the
+    interpreter's exit, waiting on Zenoh's callback thread."""
+    hard = threading.Timer(deadline_s, os._exit, args=(0,))
+    hard.daemon = True
+    hard.start()
 
 
 def raise_interrupt(signum: int, _frame=None) -> None:
