@@ -218,6 +218,7 @@ class RecoveryRun:
             )
             end = time.monotonic() + sup.s.handover_timeout_s
             accepted = False
+            holder = None  # the operator who accepted: only they may finish or hand back
             watched = False  # the accepting operator announced liveliness: notice it leaving
             last_put = 0.0
             while time.monotonic() < end:
@@ -228,6 +229,7 @@ class RecoveryRun:
                 if watched and not sup.watcher.is_alive("operator", self.rid):
                     log.warning("operator of %s went away mid-handover; asking again", self.rid)
                     accepted = watched = False
+                    holder = None
                     sup.handover_reissued(self.doc)
                 if not accepted and time.monotonic() - last_put >= sup.s.handover_repeat_s:
                     sup.pub_handover(self.rid).put(req)  # repeated: a request can be missed
@@ -236,10 +238,14 @@ class RecoveryRun:
                 if got is None or got[0].handover_id != hid:
                     continue
                 resp = got[0]
+                if accepted and resp.operator != holder:
+                    log.warning("%s's %s for handover %s ignored: %s holds it",
+                                resp.operator, resp.status, hid, holder)  # fmt: skip
+                    continue
                 if resp.status == HandoverStatus.DECLINED:
                     return "failed", f"operator {resp.operator} declined the handover"
                 if resp.status == HandoverStatus.ACCEPTED and not accepted:
-                    accepted = True
+                    accepted, holder = True, resp.operator
                     watched = sup.watcher.is_alive("operator", self.rid)
                     sup.handover_accepted(self.doc, resp.operator)
                     end = time.monotonic() + sup.s.handover_timeout_s

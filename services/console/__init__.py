@@ -1,0 +1,1 @@
+"""The operator console: views, handover inbox, keyboard/gamepad/WebXR teleop, sessions."""
