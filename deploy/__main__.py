@@ -100,11 +100,16 @@ def up(
         Path | None, typer.Option(help="Default FTACT checkpoint (else the best under runs/).")
     ] = None,
     cameras: Annotated[bool, typer.Option("--cameras/--no-cameras")] = True,
+    console_port: Annotated[int, typer.Option(help="Operator console port.")] = 8100,
+    handover: Annotated[
+        str, typer.Option(help="Who takes escalations: scripted (the stand-in) or console.")
+    ] = "scripted",
 ) -> None:
     """Start the embedded stack as supervised child processes until Ctrl-C.
 
-    Router, sim robot(s), recorder and scripted operator (standby) per robot, one
-    policy server, the supervisor. A crashed child restarts with backoff.
+    Router, sim robot(s), recorder and teleop bridge per robot (with the scripted
+    operator on standby unless --handover console), one policy server, the supervisor
+    and the operator console. A crashed child restarts with backoff.
     """
     import os
     import secrets
@@ -117,6 +122,14 @@ def up(
 
     if clock not in ("realtime", "lockstep"):
         raise typer.BadParameter("clock must be realtime or lockstep")
+    if handover not in ("scripted", "console"):
+        raise typer.BadParameter("handover must be scripted or console")
+    logins = data / "operators.txt"
+    if not logins.exists():  # one console login for this machine, kept for the next run
+        from deploy.secrets import write_operators
+
+        data.mkdir(parents=True, exist_ok=True)
+        write_operators(logins, ("operator",))
     console = Console()
     if checkpoint is None and (best := find_checkpoint(Path("runs"))) is not None:
         checkpoint = best[0]
@@ -124,7 +137,14 @@ def up(
     services = [
         router_service(endpoint),
         *embedded_stack(
-            robots, port, data, str(checkpoint) if checkpoint else None, clock, cameras=cameras
+            robots,
+            port,
+            data,
+            str(checkpoint) if checkpoint else None,
+            clock,
+            cameras=cameras,
+            console_port=console_port,
+            handover=handover,
         ),
     ]
     token = os.environ.get("PNR_API_TOKEN") or secrets.token_urlsafe(16)
@@ -144,6 +164,10 @@ def up(
         launcher.wait_ready(180)
         console.print(
             f"[bold green]stack up[/bold green]: Zenoh {endpoint}, REST http://127.0.0.1:{port}/docs"
+        )
+        console.print(
+            f"operator console: http://127.0.0.1:{console_port}/ (logins in {logins}; "
+            f"handovers go to the {handover} operator)"
         )
         if not os.environ.get("PNR_API_TOKEN"):
             console.print(f"API token (PNR_API_TOKEN was unset): {token}")
@@ -194,19 +218,29 @@ def secrets_cmd(
         list[str] | None, typer.Option(help="Router host names (default localhost, zenoh).")
     ] = None,
     robot: RobotsOpt = None,
+    operator: Annotated[
+        list[str] | None,
+        typer.Option("--operator", help="A console operator's login name (repeat)."),
+    ] = None,
 ) -> None:
-    """Make the store router's TLS certificates and one Zenoh password per service (per
-    robot for the robot's own processes)."""
+    """Make the store router's TLS certificates, one Zenoh password per service (per
+    robot for the robot's own processes) and a console login per operator."""
     from deploy.acl import DEFAULT_ROBOTS
     from deploy.secrets import DEFAULT_HOSTS, make_secrets
 
     try:
         users = make_secrets(
-            out, tuple(host) if host else DEFAULT_HOSTS, robots=tuple(robot or DEFAULT_ROBOTS)
+            out,
+            tuple(host) if host else DEFAULT_HOSTS,
+            robots=tuple(robot or DEFAULT_ROBOTS),
+            operators=tuple(operator or ("operator",)),
         )
     except ValueError as err:
         raise typer.BadParameter(str(err)) from err
-    typer.echo(f"wrote {out}: ca.pem, router.pem/key, users.txt ({len(users)} users), compose.env")
+    typer.echo(
+        f"wrote {out}: ca.pem, router.pem/key, users.txt ({len(users)} users), "
+        "operators.txt, compose.env"
+    )
 
 
 @app.command()

@@ -125,6 +125,7 @@ def stack(opts: DemoOptions, checkpoint: Path) -> tuple[list[Service], str]:
             checkpoint=str(checkpoint),
             clock="lockstep",
             scenario=opts.seed,
+            console_port=None,  # the demo's operator is the scripted one
         ),
     ]
     return services, endpoint

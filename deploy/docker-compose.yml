@@ -10,7 +10,8 @@
 #
 # Secrets go to each container as compose secrets (/run/secrets/NAME), each only where
 # it is needed: the router gets its certificate, its key and the user list; every other
-# service the store's public CA certificate and its own password (environment). The
+# service the store's public CA certificate and its own password (environment); the
+# console also its operators' logins. The
 # CA's private key (secrets/ca.key) is named nowhere here: it stays on the host that ran
 # `deploy secrets`. Images run as an unprivileged user.
 #
@@ -124,6 +125,24 @@ services:
       retries: 3
       start_period: 30s
 
+  console:
+    <<: *python
+    command: ["python", "-m", "services.console", "--host", "0.0.0.0", "--port", "8100", "--robot-id", "ghost-01", "--operators-file", "/run/secrets/console_operators"]
+    secrets: [store_ca, console_operators]
+    environment:
+      PNR_CONSOLE_ZENOH__MODE: client
+      PNR_CONSOLE_ZENOH__CONNECT: '["tls/zenoh:7447"]'
+      PNR_CONSOLE_ZENOH__TLS_ROOT_CA: /run/secrets/store_ca
+      PNR_CONSOLE_ZENOH__USERNAME: console
+      PNR_CONSOLE_ZENOH__PASSWORD: ${ZENOH_PW_CONSOLE:?run python -m deploy secrets}
+    ports: ["8100:8100"]   # operators' browsers (put TLS in front of it beyond the store LAN)
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8100/healthz', timeout=3)"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 30s
+
 volumes:
   pnr-data: {}
 
@@ -132,3 +151,4 @@ secrets:
   router_cert: { file: ./secrets/router.pem }
   router_key: { file: ./secrets/router.key }
   zenoh_users: { file: ./secrets/users.txt }
+  console_operators: { file: ./secrets/operators.txt }  # name:token logins (deploy secrets --operator)

@@ -7,6 +7,7 @@ password per service, and the env file compose reads them from.
   users.txt               user:password lines, the router's usrpwd dictionary: one user
                           per store service and, per robot, sim_robot@ID, recorder@ID,
                           teleop@ID (deploy/acl.py)
+  operators.txt           name:token lines, the operator console's logins (--operator)
   compose.env             ZENOH_PW_<USER>=..., PNR_API_TOKEN and PNR_API_READ_TOKEN for
                           docker-compose --env-file
 Uses the openssl command line. Secret files are mode 0600 whatever was there before
@@ -23,6 +24,7 @@ import subprocess
 from pathlib import Path
 
 from deploy.acl import DEFAULT_ROBOTS, password_env, users
+from schemas import keys
 
 DEFAULT_HOSTS = ("localhost", "zenoh", "127.0.0.1")
 
@@ -38,12 +40,17 @@ def make_secrets(
     hosts: tuple[str, ...] = DEFAULT_HOSTS,
     days: int = 825,
     robots: tuple[str, ...] = DEFAULT_ROBOTS,
+    operators: tuple[str, ...] = ("operator",),
 ) -> dict:
     """Write the files listed in the module docstring; returns {user: password}."""
     names = users(robots)  # refuses bad or clashing robot ids before anything is written
+    for op in operators:
+        keys.check_id(op)
     old = os.umask(0o077)  # openssl's keys are private from their first byte
     try:
-        return _make(out, hosts, days, names)
+        passwords = _make(out, hosts, days, names)
+        write_operators(out / "operators.txt", operators)
+        return passwords
     finally:
         os.umask(old)
 
@@ -117,6 +124,13 @@ def _make(out: Path, hosts: tuple[str, ...], days: int, names: list[str]) -> dic
     for f in (ca, pem):
         f.chmod(0o644)  # certificates are public
     return passwords
+
+
+def write_operators(path: Path, names: tuple[str, ...]) -> dict[str, str]:
+    """A fresh console login token per operator, as name:token lines (0600)."""
+    tokens = {n: secrets.token_urlsafe(18) for n in names}
+    _private(path, "".join(f"{n}:{t}\n" for n, t in tokens.items()))
+    return tokens
 
 
 def _private(path: Path, text: str) -> None:

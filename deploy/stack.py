@@ -19,6 +19,7 @@ ENV_PREFIX = {
     "recorder": "PNR_REC_",
     "services.policy_server": "PNR_POLICY_",
     "services.supervisor": "PNR_SUPERVISOR_",
+    "services.console": "PNR_CONSOLE_",
 }
 
 
@@ -60,8 +61,14 @@ def embedded_stack(
     scenario: int = 0,
     cameras: bool = True,
     host: str = "127.0.0.1",
+    console_port: int | None = 8100,
+    handover: str = "scripted",
 ) -> list[Service]:
-    """Robots first (the others wait for them), the supervisor last."""
+    """Robots first (the others wait for them), the supervisor and the operator console
+    last. `handover`: who takes escalations, the scripted operator (the simulation's
+    stand-in) or people at the console (`console_port` None: no console)."""
+    if handover not in ("scripted", "console"):
+        raise ValueError(f"handover must be scripted or console, not {handover!r}")
     out: list[Service] = []
     for i, rid in enumerate(robot_ids(robots)):
         sim = ["--robot-id", rid, "--clock", clock, "--scenario", str(scenario + i)]
@@ -71,19 +78,26 @@ def embedded_stack(
     for rid in robot_ids(robots):
         rec = ("record", "--robot-id", rid, "--out", str(data / "episodes"))
         out.append(Service(f"recorder:{rid}", "recorder", rec))
-        out.append(
-            Service(
+        if handover == "scripted":
+            teleop = Service(
                 f"teleop:{rid}",
                 "services.teleop",
                 ("--scripted", "--robot-id", rid, "--operator", "scripted"),
                 ready="standby",
             )
-        )
+        else:
+            teleop = Service(f"teleop:{rid}", "services.teleop", ("--robot-id", rid))
+        out.append(teleop)
     out.append(Service("policy_server", "services.policy_server"))
     sup = ["--host", host, "--port", str(port), "--db", str(data / "supervisor.sqlite")]
     if checkpoint:
         sup += ["--checkpoint", checkpoint]
     out.append(Service("supervisor", "services.supervisor", tuple(sup)))
+    if console_port is not None:
+        con = ["--host", host, "--port", str(console_port)]
+        con += [a for rid in robot_ids(robots) for a in ("--robot-id", rid)]
+        con += ["--operators-file", str(data / "operators.txt")]
+        out.append(Service("console", "services.console", tuple(con)))
     return out
 
 

@@ -76,7 +76,7 @@ def test_compose_validates_and_refuses_to_run_without_secrets(secrets_dir):
     assert ok.returncode == 0, ok.stderr
     doc = yaml.safe_load(ok.stdout)
     assert set(doc["services"]) == {
-        "zenoh", "sim_robot", "recorder", "teleop", "policy_server", "supervisor"
+        "zenoh", "sim_robot", "recorder", "teleop", "policy_server", "supervisor", "console"
     }  # fmt: skip
     assert doc["services"]["zenoh"]["image"].startswith("eclipse/zenoh")
     for name, svc in doc["services"].items():
@@ -92,6 +92,8 @@ def test_compose_validates_and_refuses_to_run_without_secrets(secrets_dir):
         assert not any("secrets" in m for m in mounts), (name, mounts)
         given = {files[x if isinstance(x, str) else x["source"]] for x in svc.get("secrets", [])}
         want = {"router.pem", "router.key", "users.txt"} if name == "zenoh" else {"ca.pem"}
+        if name == "console":
+            want = {"ca.pem", "operators.txt"}
         assert given == want, (name, given)
     assert all(
         "PNR_API_TOKEN" not in svc["environment"]
@@ -162,9 +164,11 @@ def secured_stack(tmp_path, secrets_dir, checkpoint):  # noqa: F811
         if name == "zenoh":
             continue
         argv = [_local(a, subst) for a in svc["command"]]
-        if "--port" in argv:
-            argv[argv.index("--port") + 1] = str(port)
         module = argv[argv.index("-m") + 1]
+        if "--port" in argv:  # the supervisor's, or a free one for the console
+            argv[argv.index("--port") + 1] = str(
+                port if module == "services.supervisor" else free_port()
+            )
         services.append(
             Service(
                 name,

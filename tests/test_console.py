@@ -6,8 +6,11 @@ a handover escalated by the supervisor goes to the one operator who accepts it."
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import threading
 import time
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -18,7 +21,7 @@ import schemas as s
 from schemas import keys
 from services.fabric import TypedSubscriber
 from sim_robot.kinematics import ToolIK
-from tests.conftest import free_port, spawn, stop
+from tests.conftest import ROOT, free_port, spawn, stop
 from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
 
 RID = "ghost-01"
@@ -178,3 +181,172 @@ def test_an_operator_drives_the_arm_and_records_a_session(console_stack, session
     time.sleep(2.0)  # the file is finished after the stop event
     meta = read_metadata(files[0])["episode"]
     assert meta.get("outcome") == "success" and meta.get("operator") == "alice", meta
+
+
+def test_a_handover_goes_to_the_one_operator_who_accepts_it(router, tmp_path, checkpoint,  # noqa: F811
+                                                            monkeypatch):  # fmt: skip
+    """The supervisor escalates a tiny FTACT's recovery; both operators see the request,
+    bob takes it, alice is refused and sees it taken, bob drives and finishes: the record
+    says resolved_by_operator by bob (no scripted operator runs here)."""
+    token = "console-e2e"
+    monkeypatch.setenv("PNR_API_TOKEN", token)
+    port, api = free_port(), free_port()
+    ops = tmp_path / "operators.txt"
+    ops.write_text("".join(f"{n}:{t}\n" for n, t in OPERATORS.items()))
+    procs = [
+        spawn("-m", "sim_robot", "--connect", router, "--clock", "realtime", "--scenario", "4",
+              "--no-cameras", ready="ready", timeout=90),
+        spawn("-m", "services.teleop", "--connect", router, ready="ready", timeout=90),
+        spawn("-m", "services.policy_server", "--connect", router, ready="ready", timeout=90),
+        spawn("-m", "services.supervisor", "--connect", router, "--port", str(api), "--db",
+              str(tmp_path / "sup.sqlite"), "--checkpoint", str(checkpoint), ready="ready",
+              timeout=90),
+        spawn("-m", "services.console", "--connect", router, "--port", str(port),
+              "--operators-file", str(ops), ready="ready", timeout=90),
+    ]  # fmt: skip
+    auth = {"Authorization": f"Bearer {token}"}
+    alice = bob = None
+    try:
+        _wait_up(f"http://127.0.0.1:{api}/readyz")
+        _wait_up(f"http://127.0.0.1:{port}/healthz")
+        alice, bob = Browser(port, "alice"), Browser(port, "bob")
+        r = httpx.post(f"http://127.0.0.1:{api}/v1/recoveries", headers=auth, timeout=10,
+                       json={"robot_id": RID, "case": "fallen_bottle"})  # fmt: skip
+        assert r.status_code == 202, r.text
+        rec = r.json()["id"]
+        req = bob.wait(lambda e: e["type"] == "handover", 180)
+        alice.wait(lambda e: e["type"] == "handover" and e["handover_id"] == req["handover_id"])
+        assert req["recovery_id"] == rec and req["why"]
+        bob.send(type="accept", handover_id=req["handover_id"])
+        alice.wait(lambda e: e["type"] == "handover" and e["taken_by"] == "bob")
+        alice.send(type="accept", handover_id=req["handover_id"])
+        assert "taken by bob" in alice.wait(lambda e: e["type"] == "refused")["reason"]
+        alice.send(type="finish", outcome="success")
+        assert "does not hold" in alice.wait(
+            lambda e: e["type"] == "refused" and e["command"] == "finish")["reason"]  # fmt: skip
+        bob.wait(lambda e: e["type"] == "recovery" and e["kind"] == "handover_accepted", 15)
+        for _ in range(25):  # bob drives a little (the bridge holds control now)
+            _vr(bob, (0.0, 0.0, 0.02))
+            time.sleep(0.02)
+        bob.send(type="finish", outcome="success")
+        end, doc = time.monotonic() + 30, {}
+        while time.monotonic() < end:
+            doc = httpx.get(f"http://127.0.0.1:{api}/v1/recoveries/{rec}", headers=auth,
+                            timeout=5).json()  # fmt: skip
+            if doc["state"] not in ("running", "escalated", "pending"):
+                break
+            time.sleep(0.3)
+        assert doc["state"] == "resolved_by_operator", doc
+        assert doc["escalation"]["operator"] == "bob", doc["escalation"]
+        alice.wait(lambda e: e["type"] == "handover_closed", 10)
+    finally:
+        for b in (alice, bob):
+            if b is not None:
+                b.close()
+        for p in reversed(procs):
+            stop(p)
+
+
+CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
+IWER = ROOT / "tests" / "webxr" / "node_modules" / "iwer" / "build" / "iwer.js"
+# PNR_SCREENSHOTS=docs/console refreshes the docs' pictures; else they go to tmp_path
+SCREENSHOTS = os.environ.get("PNR_SCREENSHOTS")
+
+
+def _chromium() -> str:
+    exe = shutil.which("chromium")
+    if exe is None or not IWER.exists():
+        if os.environ.get("CI"):
+            pytest.fail("chromium or iwer missing (./pnr test installs both)")
+        pytest.skip("Debian's chromium or tests/webxr/node_modules missing")
+    return exe
+
+
+def _login(page, base: str, op: str = "alice") -> None:
+    page.goto(base)
+    page.fill("#op", op)
+    page.fill("#token", OPERATORS[op])
+    page.click("#login button[type=submit]")
+    page.wait_for_selector("#desk:not([hidden])", timeout=10_000)
+    page.wait_for_function("window.pnrConsole.frames > 5", timeout=30_000)
+
+
+def test_the_page_in_chromium_keyboard_then_webxr(console_stack, session, tmp_path):
+    """Debian's chromium, headless: log in, see frames, drive with the keyboard; then an
+    emulated Quest 3 (iwer): the tool follows the right controller while the grip is
+    squeezed, and stays put when the grip is let go and the controller moves back."""
+    from playwright.sync_api import sync_playwright
+
+    exe = _chromium()
+    port, episodes, _ = console_stack
+    base = f"http://127.0.0.1:{port}"
+    joints = TypedSubscriber(session, keys.joints(RID), s.JointState, handler="latest")
+    ik = ToolIK()
+
+    def tool() -> np.ndarray:
+        js = joints.drain()
+        assert js is not None
+        return ik.tool_pose(np.array(js.position))[0]
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 820})
+            page.add_init_script(path=str(IWER))
+            page.add_init_script(
+                "window.__xr = new IWER.XRDevice(IWER.metaQuest3);"
+                "window.__xr.installRuntime({ forceInstall: true });"
+            )
+            _login(page, base)
+            page.click("#start")
+            page.wait_for_function("window.pnrConsole.holder === 'alice'", timeout=10_000)
+            time.sleep(1.0)  # the bridge claims control
+            start = tool()
+            page.keyboard.down("w")
+            time.sleep(1.2)
+            page.keyboard.up("w")
+            time.sleep(0.6)
+            moved = tool() - start
+            assert moved[0] > 0.05 and abs(moved[1]) < 0.03, moved  # W: ahead (+x base)
+            shots = Path(SCREENSHOTS) if SCREENSHOTS else tmp_path
+            shots.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(shots / "keyboard.png"))
+
+            page.wait_for_function("!document.getElementById('enter-vr').disabled")
+            page.click("#enter-vr")
+            page.wait_for_function("window.pnrConsole.xr !== null", timeout=10_000)
+            ctl = "window.__xr.controllers.right"
+            page.evaluate(f"{ctl}.position.set(0.2, 1.2, -0.3)")
+            time.sleep(0.5)
+            page.evaluate(f"{ctl}.updateButtonValue('squeeze', 1)")
+            time.sleep(0.3)
+            before = tool()
+            for i in range(1, 21):  # 10 cm ahead of the operator (-z) over 1 s
+                page.evaluate(f"{ctl}.position.set(0.2, 1.2, {-0.3 - 0.005 * i})")
+                time.sleep(0.05)
+            time.sleep(0.6)
+            followed = tool() - before
+            assert followed[0] > 0.05 and abs(followed[2]) < 0.03, followed
+            page.evaluate(f"{ctl}.updateButtonValue('squeeze', 0)")  # the clutch let go
+            time.sleep(0.3)
+            held = tool()
+            for i in range(1, 11):
+                page.evaluate(f"{ctl}.position.set(0.2, 1.2, {-0.4 + 0.01 * i})")
+                time.sleep(0.05)
+            time.sleep(0.5)
+            assert np.linalg.norm(tool() - held) < 0.01  # re-centring moves nothing
+            page.screenshot(path=str(shots / "webxr.png"))
+            page.evaluate("window.pnrConsole.xr.end()")
+            page.click("#stop-ok")
+            page.wait_for_function("window.pnrConsole.holder === null", timeout=10_000)
+        finally:
+            browser.close()
+            joints.close()
+    end, files = time.monotonic() + 20, []
+    while time.monotonic() < end and not files:
+        files = [f for f in episodes.glob("*.mcap") if f.stat().st_size > 0]
+        time.sleep(0.5)
+    time.sleep(2.0)
+    from recorder.mcap_io import read_metadata
+
+    assert read_metadata(files[0])["episode"]["outcome"] == "success"

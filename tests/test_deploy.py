@@ -62,6 +62,7 @@ def test_launcher_restarts_a_crashing_child_with_growing_delays(tmp_path):
 def test_stack_lists_every_process_once_per_robot():
     names = [s.name for s in embedded_stack(robots=2)]
     assert names.count("policy_server") == 1 and names.count("supervisor") == 1
+    assert names.count("console") == 1
     for rid in ("ghost-01", "ghost-02"):
         for kind in ("sim_robot", "recorder", "teleop"):
             assert f"{kind}:{rid}" in names

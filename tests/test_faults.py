@@ -41,7 +41,16 @@ class Stack:
         self.data = tmp
         services = [
             router_service(self.endpoint),
-            *embedded_stack(1, self.port, tmp, str(ckpt), "lockstep", scenario=4, cameras=False),
+            *embedded_stack(
+                1,
+                self.port,
+                tmp,
+                str(ckpt),
+                "lockstep",
+                scenario=4,
+                cameras=False,
+                console_port=None,
+            ),
         ]
         self.launcher = Launcher(
             services,

@@ -161,6 +161,7 @@ def run_recoveries(
             checkpoint=str(checkpoint.resolve()),
             clock="lockstep",
             scenario=todo[0],
+            console_port=None,
         ),
     ]
     token = secrets.token_urlsafe(16)

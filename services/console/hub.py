@@ -164,11 +164,10 @@ class RobotDesk:
             z, keys.handover_response(rid), HandoverResponse, drop_when_congested=False
         )
         self.sub_joints = TypedSubscriber(z, keys.joints(rid), JointState, handler="latest")
+        self.camera_subs: list[TypedSubscriber] = []  # only while someone watches
         self.subs = [
             TypedSubscriber(z, keys.status(rid), RobotStatus, self._on_status),
             TypedSubscriber(z, keys.wrench(rid), Wrench, self._on_wrench),
-            TypedSubscriber(z, keys.camera_head(rid), CompressedImage, self._on_camera),
-            TypedSubscriber(z, keys.camera_gripper(rid), CompressedImage, self._on_camera),
             TypedSubscriber(z, keys.handover_request(rid), HandoverRequest, self._on_handover),
             TypedSubscriber(z, keys.supervisor_recovery(rid), RecoveryEvent, self._on_recovery),
             TypedSubscriber(z, keys.policy_status(rid), PolicyStatus, self._on_policy),
@@ -230,6 +229,11 @@ class RobotDesk:
             if len(self.viewers) >= self.s.max_viewers:
                 raise Refused(f"{self.rid} has {len(self.viewers)} viewers already")
             self.viewers.add(v)
+            if not self.camera_subs:  # decoding frames nobody sees would cost a core's share
+                self.camera_subs = [
+                    TypedSubscriber(self.z, key(self.rid), CompressedImage, self._on_camera)
+                    for key in (keys.camera_head, keys.camera_gripper)
+                ]
         for doc in list(self.last.values()):
             v.push(doc)
         v.push(self.control_doc())
@@ -239,6 +243,10 @@ class RobotDesk:
         with self.lock:
             self.viewers.discard(v)
             still_here = any(x.operator == v.operator for x in self.viewers)
+            if not self.viewers:
+                for sub in self.camera_subs:
+                    sub.close()
+                self.camera_subs = []
         if not still_here:
             self.leave(v.operator)
 
@@ -389,7 +397,7 @@ class RobotDesk:
         self.vr_sent += 1
 
     def close(self) -> None:
-        for sub in (*self.subs, self.sub_joints):
+        for sub in (*self.subs, *self.camera_subs, self.sub_joints):
             sub.close()
         self.pub_vr.close()
         self.pub_handover.close()
