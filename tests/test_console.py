@@ -37,6 +37,7 @@ class Browser:
         self.ws = connect(url, max_size=2**24).__enter__()  # closed by close()
         self.events: list[dict] = []
         self.frames: list[bytes] = []
+        self.frame_ns: list[int] = []  # arrival time of each frame (benchmarks.bench_console)
         self.cond = threading.Condition()
         threading.Thread(target=self._read, daemon=True).start()
 
@@ -47,6 +48,7 @@ class Browser:
                 with self.cond:
                     if isinstance(msg, bytes):
                         self.frames.append(msg)
+                        self.frame_ns.append(time.time_ns())
                     else:
                         self.events.append(json.loads(msg))
                     self.cond.notify_all()
