@@ -72,6 +72,18 @@ class Browser:
         self.ws.close()
 
 
+def owner_within(status: TypedSubscriber, want: str | None, timeout: float = 5.0) -> str | None:
+    """The robot's control owner once it is `want` (or whatever it is at the timeout)."""
+    end, owner = time.monotonic() + timeout, "unknown"
+    while time.monotonic() < end:
+        st = status.drain()
+        owner = st.owner if st is not None else "unknown"
+        if owner == want:
+            break
+        time.sleep(0.1)
+    return owner
+
+
 def _vr(b: Browser, position, engage=True, orientation=(1.0, 0.0, 0.0, 0.0), **kw) -> None:
     b.send(type="vr", frame="base", engage=engage, trigger=0.0, grip=1.0 if engage else 0.0,
            pose={"position": list(position), "orientation": list(orientation)}, **kw)  # fmt: skip
@@ -164,25 +176,41 @@ def test_an_operator_drives_the_arm_and_records_a_session(console_stack, session
         assert "unit quaternion" in refused["reason"]
         assert np.linalg.norm(tool() - held) < 0.01
 
+        alice2 = Browser(port, "alice")  # the same operator's second tab only watches
+        alice2.wait(lambda e: e["type"] == "control" and e["holder"] == "alice")
+        _vr(alice2, (0.1, 0, 0))
+        assert "does not hold" in alice2.wait(lambda e: e["type"] == "refused")["reason"]
         alice.send(type="mark")
         alice.send(type="stop", outcome="success")
         alice.wait(lambda e: e["type"] == "control" and e["holder"] is None)
+
+        status = TypedSubscriber(session, keys.status(RID), s.RobotStatus, handler="latest")
+        time.sleep(1.5)  # the first session's file closes before the next one opens
+        alice2.send(type="start")
+        alice2.wait(lambda e: e["type"] == "control" and e["yours"])
+        assert owner_within(status, keys.teleop_client_id(RID)) == keys.teleop_client_id(RID)
+        alice2.close()  # a closed tab: its session stops, the robot is released
+        assert owner_within(status, None) is None
+        status.close()
     finally:
         alice.close()
         bob.close()
         joints.close()
 
-    end = time.monotonic() + 20
-    files = []
-    while time.monotonic() < end and not files:
-        files = [f for f in episodes.glob("*.mcap") if f.stat().st_size > 0]
-        time.sleep(0.5)
-    assert files, "the recorder wrote no episode"
     from recorder.mcap_io import read_metadata
 
-    time.sleep(2.0)  # the file is finished after the stop event
-    meta = read_metadata(files[0])["episode"]
-    assert meta.get("outcome") == "success" and meta.get("operator") == "alice", meta
+    end, metas = time.monotonic() + 20, []
+    while time.monotonic() < end and len(metas) < 2:
+        time.sleep(0.5)
+        metas = []
+        for f in sorted(episodes.glob("*.mcap")):
+            try:
+                metas.append(read_metadata(f)["episode"])
+            except Exception:  # noqa: BLE001 - not finished yet
+                pass
+    assert [(m.get("outcome"), m.get("operator")) for m in metas] == [
+        ("success", "alice"), ("failure", "alice")
+    ], metas  # fmt: skip
 
 
 def test_a_handover_goes_to_the_one_operator_who_accepts_it(router, tmp_path, checkpoint,  # noqa: F811

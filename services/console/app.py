@@ -68,22 +68,22 @@ def robots(request: Request, _name: Annotated[str, Depends(operator)]) -> list[d
     ]  # fmt: skip
 
 
-def _command(desk: RobotDesk, op: str, msg: dict) -> None:
+def _command(desk: RobotDesk, v: Viewer, msg: dict) -> None:
     kind = msg.get("type")
     if kind == "vr":
-        desk.vr(op, msg)
+        desk.vr(v, msg)
     elif kind == "accept":
-        desk.accept(op, str(msg.get("handover_id")))
+        desk.accept(v, str(msg.get("handover_id")))
     elif kind == "finish":
-        desk.finish(op, _enum(Outcome, msg.get("outcome")))
+        desk.finish(v, _enum(Outcome, msg.get("outcome")))
     elif kind == "handback":
-        desk.handback(op, _enum(Stage, msg.get("stage")))
+        desk.handback(v, _enum(Stage, msg.get("stage")))
     elif kind == "start":
-        desk.start_session(op)
+        desk.start_session(v)
     elif kind == "stop":
-        desk.stop_session(op, _enum(Outcome, msg.get("outcome")))
+        desk.stop_session(v, _enum(Outcome, msg.get("outcome")))
     elif kind == "mark":
-        desk.mark(op)
+        desk.mark(v)
     else:
         raise Refused(f"unknown command {kind!r}")
 
@@ -132,7 +132,7 @@ async def robot_socket(ws: WebSocket, rid: str) -> None:
                 msg = json.loads(text)
                 if not isinstance(msg, dict):
                     raise Refused("a command is a JSON object")
-                await asyncio.to_thread(_command, desk, name, msg)
+                await asyncio.to_thread(_command, desk, viewer, msg)
             except (Refused, json.JSONDecodeError) as err:
                 kind = msg.get("type") if isinstance(msg, dict) else None
                 viewer.push({"type": "refused", "reason": str(err), "command": kind})

@@ -147,7 +147,7 @@ class RobotDesk:
         self.z, self.rid, self.s, self.fk = z, rid, s, fk
         self.lock = threading.Lock()
         self.viewers: set[Viewer] = set()
-        self.holder: str | None = None  # the operator whose input drives this robot
+        self.tab: Viewer | None = None  # the browser tab whose input drives this robot
         self.mode: str | None = None  # "handover" or "session" while someone holds it
         self.handover: HandoverRequest | None = None
         self.taken_by: str | None = None
@@ -216,12 +216,18 @@ class RobotDesk:
     def _on_policy(self, ps: PolicyStatus, _k: str) -> None:
         self._broadcast({"type": "policy", **ps.model_dump(mode="json")})
 
-    def control_doc(self) -> dict:
+    @property
+    def holder(self) -> str | None:
+        """The operator who holds this robot (from one of their tabs), if anyone."""
+        return self.tab.operator if self.tab is not None else None
+
+    def control_doc(self, v: Viewer | None = None) -> dict:
         return {"type": "control", "holder": self.holder, "mode": self.mode,
-                "rejected": self.rejected}  # fmt: skip
+                "yours": v is not None and v is self.tab, "rejected": self.rejected}  # fmt: skip
 
     def _control_changed(self) -> None:
-        self._broadcast(self.control_doc())
+        for v in list(self.viewers):  # "yours" differs per tab
+            v.push(self.control_doc(v))
 
     # ------------------------------------------------------------ viewers
     def add_viewer(self, v: Viewer) -> None:
@@ -236,44 +242,43 @@ class RobotDesk:
                 ]
         for doc in list(self.last.values()):
             v.push(doc)
-        v.push(self.control_doc())
+        v.push(self.control_doc(v))
 
     def remove_viewer(self, v: Viewer) -> None:
         """A closed tab: if its operator held the robot, let go of it (see leave())."""
         with self.lock:
             self.viewers.discard(v)
-            still_here = any(x.operator == v.operator for x in self.viewers)
             if not self.viewers:
                 for sub in self.camera_subs:
                     sub.close()
                 self.camera_subs = []
-        if not still_here:
-            self.leave(v.operator)
+        self.leave(v)
 
-    def leave(self, op: str) -> None:
+    def leave(self, v: Viewer) -> None:
         with self.lock:
-            if self.holder != op:
+            if self.tab is not v:
                 return
             if self.mode == "session":
-                self._pulse(op, "b")  # the session stops as a failure; the bridge releases
+                self._pulse(v.operator, "b")  # stops as a failure; the bridge releases
             else:  # a handover: its operator is gone, so the supervisor asks again
                 self.taken_by = None
                 self._drop_operator_token(0.0)
-            self.holder = self.mode = None
-        log.info("%s left %s", op, self.rid)
+            self.tab = self.mode = None
+        log.info("%s left %s", v.operator, self.rid)
         self._control_changed()
 
     # ------------------------------------------------------------ handovers
-    def accept(self, op: str, handover_id: str) -> None:
+    def accept(self, v: Viewer, handover_id: str) -> None:
+        op = v.operator
         with self.lock:
             h = self.handover
             if h is None or h.handover_id != handover_id:
                 raise Refused(f"no open handover {handover_id} on {self.rid}")
             if self.taken_by not in (None, op):
                 raise Refused(f"handover {handover_id} is taken by {self.taken_by}")
-            if self.holder not in (None, op):
-                raise Refused(f"{self.holder} holds {self.rid}")
-            self.taken_by, self.holder, self.mode = op, op, "handover"
+            if self.tab not in (None, v):
+                raise Refused(f"{self.holder} holds {self.rid} (from another tab?)")
+            self.taken_by, self.tab, self.mode = op, v, "handover"
             self._engaged = False
             if self._op_token is None:  # the supervisor notices if this operator goes
                 self._op_token = declare_alive(self.z, "operator", self.rid)
@@ -281,17 +286,17 @@ class RobotDesk:
         self._broadcast({"type": "handover", "taken_by": op, **h.model_dump(mode="json")})
         self._control_changed()
 
-    def finish(self, op: str, outcome: Outcome) -> None:
+    def finish(self, v: Viewer, outcome: Outcome) -> None:
         with self.lock:
-            self._held_by(op, "handover")
-            self._respond(op, HandoverStatus.FINISHED, outcome=outcome)
+            self._held_by(v, "handover")
+            self._respond(v.operator, HandoverStatus.FINISHED, outcome=outcome)
             self._end_handover()
         self._control_changed()
 
-    def handback(self, op: str, stage: Stage) -> None:
+    def handback(self, v: Viewer, stage: Stage) -> None:
         with self.lock:
-            self._held_by(op, "handover")
-            self._respond(op, HandoverStatus.HANDBACK, stage=stage)
+            self._held_by(v, "handover")
+            self._respond(v.operator, HandoverStatus.HANDBACK, stage=stage)
             self._end_handover()
         self._control_changed()
 
@@ -302,7 +307,7 @@ class RobotDesk:
 
     def _end_handover(self) -> None:
         if self.mode == "handover":
-            self.holder = self.mode = None
+            self.tab = self.mode = None
         self.handover = self.taken_by = None
         self.last.pop("handover", None)
         self._drop_operator_token(1.0)  # after the supervisor has read the answer
@@ -313,34 +318,34 @@ class RobotDesk:
         if tok is not None:
             threading.Timer(after_s, tok.undeclare).start()
 
-    def _held_by(self, op: str, mode: str) -> None:
-        if self.holder != op or self.mode != mode:
+    def _held_by(self, v: Viewer, mode: str) -> None:
+        if self.tab is not v or self.mode != mode:
             have = f"{self.holder} holds it ({self.mode})" if self.holder else "nobody holds it"
-            raise Refused(f"{op} does not hold a {mode} on {self.rid}: {have}")
+            raise Refused(f"this tab of {v.operator} does not hold a {mode} on {self.rid}: {have}")
 
     # ------------------------------------------------------------ sessions
-    def start_session(self, op: str) -> None:
+    def start_session(self, v: Viewer) -> None:
         with self.lock:
-            if self.holder is not None:
+            if self.tab is not None:
                 raise Refused(f"{self.holder} holds {self.rid} ({self.mode})")
             if self.handover is not None and self.taken_by is None:
                 raise Refused(f"{self.rid} has an open handover: accept it instead")
-            self.holder, self.mode = op, "session"
+            self.tab, self.mode = v, "session"
             self._engaged = False
-            self._pulse(op, "a")  # the bridge starts a session and claims control
+            self._pulse(v.operator, "a")  # the bridge starts a session and claims control
         self._control_changed()
 
-    def stop_session(self, op: str, outcome: Outcome) -> None:
+    def stop_session(self, v: Viewer, outcome: Outcome) -> None:
         with self.lock:
-            self._held_by(op, "session")
-            self._pulse(op, "a" if outcome == Outcome.SUCCESS else "b")
-            self.holder = self.mode = None
+            self._held_by(v, "session")
+            self._pulse(v.operator, "a" if outcome == Outcome.SUCCESS else "b")
+            self.tab = self.mode = None
         self._control_changed()
 
-    def mark(self, op: str) -> None:
+    def mark(self, v: Viewer) -> None:
         with self.lock:
-            self._held_by(op, "session")
-            self._pulse(op, "menu")
+            self._held_by(v, "session")
+            self._pulse(v.operator, "menu")
 
     def _pulse(self, op: str, button: str) -> None:
         """A button press as the bridge sees one: a rising edge, then released."""
@@ -349,11 +354,11 @@ class RobotDesk:
             self._put(pose, VrButtons(**{button: pressed}), 0.0, 0.0, op)
 
     # ------------------------------------------------------------ teleop input
-    def vr(self, op: str, doc: dict) -> None:
-        """One controller sample from the holder's browser; refused input moves nothing."""
+    def vr(self, v: Viewer, doc: dict) -> None:
+        """One controller sample from the holder's tab; refused input moves nothing."""
         try:
-            if self.holder != op:
-                raise Refused(f"{op} does not hold {self.rid}" +
+            if self.tab is not v:
+                raise Refused(f"this tab of {v.operator} does not hold {self.rid}" +
                               (f" ({self.holder} does)" if self.holder else ""))  # fmt: skip
             frame = FRAMES.get(doc.get("frame", "base"))
             if frame is None:
@@ -376,7 +381,7 @@ class RobotDesk:
             else:
                 p_goal, r_goal = p_t, r_t
             pose = {"position": p_goal.tolist(), "orientation": matrix_quat(r_goal)}
-            self._put(pose, VrButtons(engage=engage), trigger, grip, op)
+            self._put(pose, VrButtons(engage=engage), trigger, grip, v.operator)
 
     def _tool_pose_matrix(self) -> tuple[np.ndarray, np.ndarray]:
         js = self.sub_joints.drain()

@@ -57,7 +57,7 @@ function onEvent(ev) {
     case "status": $("status").textContent =
       `mode ${ev.mode}  clock ${ev.clock}\nowner ${ev.owner ?? "none"}\n` +
       `rejected commands ${ev.rejected_commands}\nfaults ${ev.faults.join(", ") || "none"}`; break;
-    case "control": state.holder = ev.holder; state.mode = ev.mode; showControl(); break;
+    case "control": state.holder = ev.holder; state.mode = ev.mode; state.yours = ev.yours; showControl(); break;
     case "wrench": state.wrench.push(ev); if (state.wrench.length > 200) state.wrench.shift(); drawWrench(); break;
     case "handover": state.handover = ev; showInbox(); break;
     case "handover_closed": state.handover = null; showInbox(); break;
@@ -70,9 +70,9 @@ function onEvent(ev) {
 }
 
 function showControl() {
-  const mine = state.holder === state.op;
+  const mine = state.yours;
   const el = $("control");
-  el.textContent = state.holder ? `${state.holder} holds it (${state.mode})` : "nobody holds the robot";
+  el.textContent = state.holder ? `${state.holder} holds it (${state.mode})${state.holder === state.op && !mine ? " in another tab" : ""}` : "nobody holds the robot";
   el.className = "pill " + (mine ? "mine" : state.holder ? "other" : "");
 }
 
@@ -124,7 +124,7 @@ function quatYaw(yaw) { return [Math.cos(yaw / 2), 0, 0, Math.sin(yaw / 2)]; }
 let lastTick = performance.now();
 setInterval(() => {
   const now = performance.now(), dt = Math.min((now - lastTick) / 1000, 0.1); lastTick = now;
-  if (state.holder !== state.op || state.xr) return;
+  if (!state.yours || state.xr) return;
   let engage = false;
   for (const [k, [axis, sign]] of Object.entries(MOVE)) {
     if (state.keys.has(k)) { state.pose[axis] += sign * KEY_SPEED * dt; engage = true; }
@@ -194,7 +194,7 @@ async function enterVR() {
       if (pressed(4)) send(state.mode === "session" ? { type: "stop", outcome: "success" } : { type: "start" });
       if (pressed(5)) send({ type: "stop", outcome: "failure" });
       buttonsBefore = b.map((x) => x.pressed);
-      if (state.holder !== state.op) continue;
+      if (!state.yours) continue;
       send({ type: "vr", frame: "xr", engage: !!b[1]?.pressed, trigger: b[0]?.value ?? 0,
         grip: b[1]?.value ?? 0, pose: { position: [p.x, p.y, p.z], orientation: [o.w, o.x, o.y, o.z] } });
     }
