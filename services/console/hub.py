@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -41,6 +40,7 @@ from schemas import (
 )
 from services.console.settings import ConsoleSettings
 from services.fabric import TypedPublisher, TypedSubscriber, declare_alive
+from services.teleop.bridge import matrix_to_quat, quat_to_matrix
 
 log = logging.getLogger(__name__)
 
@@ -83,35 +83,8 @@ class Viewer:
         self.wake.set()
 
 
-def quat_matrix(q) -> np.ndarray:
-    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def matrix_quat(r: np.ndarray) -> list[float]:
-    """wxyz of a rotation matrix (Shepperd's method)."""
-    m = np.asarray(r, float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    q = np.array(q)
-    return (q / np.linalg.norm(q)).tolist()
+    return matrix_to_quat(r).tolist()
 
 
 def parse_pose(doc: dict, max_reach_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -130,7 +103,7 @@ def parse_pose(doc: dict, max_reach_m: float) -> tuple[np.ndarray, np.ndarray]:
     n = float(np.linalg.norm(q))
     if abs(n - 1.0) > 0.05:
         raise Refused(f"orientation is not a unit quaternion (norm {n:.3f})")
-    return p, quat_matrix(q)
+    return p, quat_to_matrix(q)
 
 
 def _unit(doc: dict, name: str) -> float:

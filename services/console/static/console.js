@@ -62,7 +62,10 @@ function onEvent(ev) {
     case "handover": state.handover = ev; showInbox(); break;
     case "handover_closed": state.handover = null; showInbox(); break;
     case "recovery": { const li = document.createElement("li");
-      li.textContent = `${ev.kind} ${ev.stage ?? ""} ${ev.state}: ${ev.message}`;
+      const evidence = Object.entries(ev.evidence || {}).map(([k, v]) =>
+        `${k}=${typeof v === "number" ? +v.toFixed(3) : v}`).join(", ");
+      li.textContent = `${ev.kind} ${ev.stage ?? ""} ${ev.state}: ${ev.message}` +
+        (evidence ? ` [${evidence}]` : "");
       $("timeline").append(li); break; }
     case "refused": $("refused").textContent = `refused ${ev.command ?? ""}: ${ev.reason}`; break;
     case "hello": $("refused").textContent = ""; break;
