@@ -89,6 +89,33 @@ def _vr(b: Browser, position, engage=True, orientation=(1.0, 0.0, 0.0, 0.0), **k
            pose={"position": list(position), "orientation": list(orientation)}, **kw)  # fmt: skip
 
 
+CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
+IWER = ROOT / "tests" / "webxr" / "node_modules" / "iwer" / "build" / "iwer.js"
+# PNR_SCREENSHOTS=docs/console refreshes the docs' pictures; else they go to tmp_path
+SCREENSHOTS = os.environ.get("PNR_SCREENSHOTS")
+
+
+def _chromium() -> str:
+    exe = shutil.which("chromium")
+    if exe is None or not IWER.exists():
+        if os.environ.get("CI"):
+            pytest.fail("chromium or iwer missing (./pnr test installs both)")
+        pytest.skip("Debian's chromium or tests/webxr/node_modules missing")
+    return exe
+
+
+def _login(page, base: str, op: str = "alice", frames: bool = True) -> None:
+    page.goto(base)
+    page.fill("#op", op)
+    page.fill("#token", OPERATORS[op])
+    page.click("#login button[type=submit]")
+    page.wait_for_selector("#desk:not([hidden])", timeout=10_000)
+    if frames:
+        page.wait_for_function("window.pnrConsole.frames > 5", timeout=30_000)
+    else:
+        page.wait_for_function("window.pnrConsole.ws?.readyState === 1", timeout=10_000)
+
+
 def _wait_up(url: str, timeout_s: float = 30.0) -> None:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
@@ -121,7 +148,7 @@ def console_stack(router, tmp_path):
         stop(p)
 
 
-def test_an_operator_drives_the_arm_and_records_a_session(console_stack, session):
+def test_an_operator_drives_the_arm_and_records_a_session(console_stack, session, tmp_path):
     port, episodes, _ = console_stack
     base = f"http://127.0.0.1:{port}"
     assert httpx.get(f"{base}/api/whoami").status_code == 401
@@ -211,13 +238,21 @@ def test_an_operator_drives_the_arm_and_records_a_session(console_stack, session
     assert [(m.get("outcome"), m.get("operator")) for m in metas] == [
         ("success", "alice"), ("failure", "alice")
     ], metas  # fmt: skip
+    from recorder.convert import ConvertOptions, convert
+
+    first = sorted(episodes.glob("*.mcap"))[0]  # a console session converts like any other
+    report = convert([first], ConvertOptions(out=tmp_path / "ds", image_size=(48, 64),
+                                             progress=False))  # fmt: skip
+    assert len(report.converted) == 1, report.results
 
 
 def test_a_handover_goes_to_the_one_operator_who_accepts_it(router, tmp_path, checkpoint,  # noqa: F811
                                                             monkeypatch):  # fmt: skip
     """The supervisor escalates a tiny FTACT's recovery; both operators see the request,
-    bob takes it, alice is refused and sees it taken, bob drives and finishes: the record
-    says resolved_by_operator by bob (no scripted operator runs here)."""
+    bob (in chromium) takes it, alice is refused and sees it taken, bob drives and
+    finishes: the record says resolved_by_operator by bob (no scripted operator here)."""
+    from playwright.sync_api import sync_playwright
+
     token = "console-e2e"
     monkeypatch.setenv("PNR_API_TOKEN", token)
     port, api = free_port(), free_port()
@@ -235,30 +270,34 @@ def test_a_handover_goes_to_the_one_operator_who_accepts_it(router, tmp_path, ch
               "--operators-file", str(ops), ready="ready", timeout=90),
     ]  # fmt: skip
     auth = {"Authorization": f"Bearer {token}"}
-    alice = bob = None
+    alice = browser = None
     try:
         _wait_up(f"http://127.0.0.1:{api}/readyz")
         _wait_up(f"http://127.0.0.1:{port}/healthz")
-        alice, bob = Browser(port, "alice"), Browser(port, "bob")
+        alice = Browser(port, "alice")
+        pw = sync_playwright().start()
+        browser = pw.chromium.launch(executable_path=_chromium(), args=CHROMIUM_ARGS)
+        bob = browser.new_page()
+        _login(bob, f"http://127.0.0.1:{port}", "bob", frames=False)
         r = httpx.post(f"http://127.0.0.1:{api}/v1/recoveries", headers=auth, timeout=10,
                        json={"robot_id": RID, "case": "fallen_bottle"})  # fmt: skip
         assert r.status_code == 202, r.text
         rec = r.json()["id"]
-        req = bob.wait(lambda e: e["type"] == "handover", 180)
-        alice.wait(lambda e: e["type"] == "handover" and e["handover_id"] == req["handover_id"])
+        req = alice.wait(lambda e: e["type"] == "handover", 180)
         assert req["recovery_id"] == rec and req["why"]
-        bob.send(type="accept", handover_id=req["handover_id"])
+        bob.click("#inbox button:text('Accept')", timeout=20_000)  # bob, in chromium
         alice.wait(lambda e: e["type"] == "handover" and e["taken_by"] == "bob")
         alice.send(type="accept", handover_id=req["handover_id"])
         assert "taken by bob" in alice.wait(lambda e: e["type"] == "refused")["reason"]
         alice.send(type="finish", outcome="success")
         assert "does not hold" in alice.wait(
             lambda e: e["type"] == "refused" and e["command"] == "finish")["reason"]  # fmt: skip
-        bob.wait(lambda e: e["type"] == "recovery" and e["kind"] == "handover_accepted", 15)
-        for _ in range(25):  # bob drives a little (the bridge holds control now)
-            _vr(bob, (0.0, 0.0, 0.02))
-            time.sleep(0.02)
-        bob.send(type="finish", outcome="success")
+        alice.wait(lambda e: e["type"] == "recovery" and e["kind"] == "handover_accepted", 15)
+        bob.wait_for_function("window.pnrConsole.yours === true", timeout=10_000)
+        bob.keyboard.down("r")  # bob drives a little (the bridge holds control now)
+        time.sleep(0.5)
+        bob.keyboard.up("r")
+        bob.click("#inbox button:text('Finished: success')")
         end, doc = time.monotonic() + 30, {}
         while time.monotonic() < end:
             doc = httpx.get(f"http://127.0.0.1:{api}/v1/recoveries/{rec}", headers=auth,
@@ -269,36 +308,15 @@ def test_a_handover_goes_to_the_one_operator_who_accepts_it(router, tmp_path, ch
         assert doc["state"] == "resolved_by_operator", doc
         assert doc["escalation"]["operator"] == "bob", doc["escalation"]
         alice.wait(lambda e: e["type"] == "handover_closed", 10)
+        assert "handover_accepted" in bob.inner_text("#timeline")  # the stage timeline
     finally:
-        for b in (alice, bob):
-            if b is not None:
-                b.close()
+        if alice is not None:
+            alice.close()
+        if browser is not None:
+            browser.close()
+            pw.stop()
         for p in reversed(procs):
             stop(p)
-
-
-CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
-IWER = ROOT / "tests" / "webxr" / "node_modules" / "iwer" / "build" / "iwer.js"
-# PNR_SCREENSHOTS=docs/console refreshes the docs' pictures; else they go to tmp_path
-SCREENSHOTS = os.environ.get("PNR_SCREENSHOTS")
-
-
-def _chromium() -> str:
-    exe = shutil.which("chromium")
-    if exe is None or not IWER.exists():
-        if os.environ.get("CI"):
-            pytest.fail("chromium or iwer missing (./pnr test installs both)")
-        pytest.skip("Debian's chromium or tests/webxr/node_modules missing")
-    return exe
-
-
-def _login(page, base: str, op: str = "alice") -> None:
-    page.goto(base)
-    page.fill("#op", op)
-    page.fill("#token", OPERATORS[op])
-    page.click("#login button[type=submit]")
-    page.wait_for_selector("#desk:not([hidden])", timeout=10_000)
-    page.wait_for_function("window.pnrConsole.frames > 5", timeout=30_000)
 
 
 def test_the_page_in_chromium_keyboard_then_webxr(console_stack, session, tmp_path):
