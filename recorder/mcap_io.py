@@ -51,7 +51,7 @@ class EpisodeWriter:
             name = s.schema_name(model)
             sid = self._schemas.get(name)
             if sid is None:
-                data = json.dumps(s.json_schema(model)).encode()
+                data = json.dumps(s.foxglove_schema(model)).encode()
                 sid = self.writer.register_schema(name=name, encoding="jsonschema", data=data)
                 self._schemas[name] = sid
             ch = self.writer.register_channel(topic=key, message_encoding="json", schema_id=sid)

@@ -54,12 +54,17 @@ class KeyStats:
     window: int = 0
 
 
+# Stamps below this are a lockstep robot's simulation time, not Unix time (1973-03-03)
+SIM_TIME_BELOW_NS = 10**17
+
+
 @dataclass
 class Episode:
     writer: EpisodeWriter
     label: str
     started_ns: int
     meta: dict[str, object]
+    sim_offset_ns: int | None = None  # Unix minus sim time, fixed at the first sim stamp
 
 
 class Recorder:
@@ -156,7 +161,10 @@ class Recorder:
             "recorder_dropped": self.dropped,
             "recorder_rejected": self.rejected,
             "messages": ep.writer.messages,
+            "time_base": "log_time: receive time; publish_time: source stamp, Unix epoch",
         }
+        if ep.sim_offset_ns is not None:
+            meta["sim_time_offset_ns"] = ep.sim_offset_ns  # publish_time - sim stamp
         if outcome is not None:
             meta["outcome"] = outcome
         if self.kinds is not None:
@@ -237,7 +245,16 @@ class Recorder:
                 self._fail(f"write failed: {err}")
 
     def _write(self, key, model, data, recv_ns, pub_ns) -> None:
-        self.episode.writer.add(key, model, data, recv_ns, pub_ns)  # type: ignore[union-attr]
+        """publish_time is the source stamp on the Unix epoch: a lockstep robot's sim-time
+        stamps are moved onto it by one offset per episode (in the episode metadata), so
+        one file has one time base and intervals between robot messages stay exact."""
+        ep = self.episode
+        assert ep is not None
+        if pub_ns < SIM_TIME_BELOW_NS:
+            if ep.sim_offset_ns is None:
+                ep.sim_offset_ns = recv_ns - pub_ns
+            pub_ns += ep.sim_offset_ns
+        ep.writer.add(key, model, data, recv_ns, pub_ns)
 
     def _episode_control(self, msg: s.Message) -> None:
         if isinstance(msg, s.TeleopSession):

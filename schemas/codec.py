@@ -72,3 +72,44 @@ def json_schema(model: type[Message]) -> dict[str, Any]:
             "description": "Compressed image data",
         }
     return schema
+
+
+def foxglove_schema(model: type[Message]) -> dict[str, Any]:
+    """The schema an MCAP channel carries: json_schema() reshaped into the subset
+    Foxglove's (and Lichtblick's) JSON message parser takes, so its panels see every
+    field: definitions inlined (no $ref), an optional field as its base type, enums and
+    literals as strings, fixed-size tuples as arrays, a `type` on every property. It
+    describes the same JSON as json_schema(), which stays the one to validate with
+    (a None field is still null on the wire)."""
+    schema = json_schema(model)
+    defs = schema.pop("$defs", {})
+
+    def inline(node: dict) -> dict:
+        node = dict(node)
+        if "$ref" in node:
+            target = defs[node.pop("$ref").rsplit("/", 1)[-1]]
+            node = {**target, **node}
+        if "anyOf" in node or "oneOf" in node:
+            alts = [a for a in node.pop("anyOf", node.pop("oneOf", [])) if a.get("type") != "null"]
+            node = {**inline(alts[0]), **node} if alts else {**node, "type": "string"}
+        if "prefixItems" in node:  # tuple[float, float, float]: an array of its first type
+            node["items"] = node.pop("prefixItems")[0]
+        if "type" not in node:
+            values = node.get("enum", [node["const"]] if "const" in node else [])
+            kinds = {type(v) for v in values}
+            node["type"] = "number" if kinds and kinds <= {int, float} else "string"
+        out: dict = {}
+        for k, v in node.items():
+            if k in ("default", "title"):
+                continue
+            if k == "properties":
+                out[k] = {name: inline(field) for name, field in v.items()}
+            elif k in ("items", "additionalProperties") and isinstance(v, dict):
+                out[k] = inline(v)
+            else:
+                out[k] = v
+        return out
+
+    out = inline(schema)
+    out["title"] = schema["title"]
+    return out

@@ -281,3 +281,29 @@ def test_non_images_travel_as_json():
     wire = s.to_wire(msg)
     assert wire.encoding == "application/json" and wire.attachment is None
     assert wire.payload == s.encode(msg)
+
+
+def test_every_recorded_schema_is_one_foxglove_can_parse():
+    """Each channel the recorder writes carries foxglove_schema(): Foxglove's parser walk
+    takes it (pydantic's raw schema, with $ref and anyOf, it refuses), and it describes
+    the same fields."""
+    from tests.foxglove_walk import Unsupported, walk
+
+    refused = 0
+    for topic in keys.TOPICS:
+        fox = s.foxglove_schema(topic.model)
+        assert "$defs" not in json.dumps(fox) and "anyOf" not in json.dumps(fox)
+        assert walk(fox, s.schema_name(topic.model)) >= len(topic.model.model_fields)
+        assert set(fox["properties"]) == set(s.json_schema(topic.model)["properties"])
+        try:
+            walk(s.json_schema(topic.model), topic.name)
+        except Unsupported:
+            refused += 1
+    assert refused >= len(keys.TOPICS) - 2  # the raw schemas fail (Wrench, images pass)
+    img = s.foxglove_schema(s.CompressedImage)["properties"]
+    assert img["data"] == {"type": "string", "contentEncoding": "base64",
+                           "description": "Compressed image data"}  # fmt: skip
+    assert img["timestamp"]["properties"]["sec"]["type"] == "integer"
+    status = s.foxglove_schema(s.RobotStatus)["properties"]
+    assert status["owner"]["type"] == "string" and status["mode"]["type"] == "string"
+    assert status["mode"]["enum"] == ["idle", "commanded", "holding", "fault"]

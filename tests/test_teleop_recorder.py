@@ -27,6 +27,7 @@ from services.teleop.scripted import ScriptedOperator
 from services.teleop.settings import TeleopSettings
 from sim_robot.judge import StageJudge
 from tests.conftest import ROOT, router_process, spawn, stop
+from tests.foxglove_walk import walk as foxglove_walk
 
 RID = "ghost-01"
 INSPECT_S = float(os.environ.get("PNR_INSPECT_S", "60"))
@@ -65,12 +66,15 @@ def operator(session, router: str, seed: int = 0) -> ScriptedOperator:
 
 
 def validate_file(path: Path, per_channel: int = 40) -> dict[str, int]:
-    """Open with the official reader; every sampled message validates against its schema."""
+    """Open with the official reader; every schema passes Foxglove's parser walk, and
+    every sampled message validates against its model's strict JSON Schema."""
     counts: dict[str, int] = defaultdict(int)
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics.message_count > 0
+        for sch in summary.schemas.values():
+            assert foxglove_walk(json.loads(sch.data), sch.name) > 0, sch.name
         validators = {}
         for schema, channel, message in reader.iter_messages():
             counts[channel.topic] += 1
@@ -78,8 +82,9 @@ def validate_file(path: Path, per_channel: int = 40) -> dict[str, int]:
             if channel.topic.endswith(("camera/gripper", "camera/head")):
                 assert schema.name == "foxglove.CompressedImage"
             if counts[channel.topic] <= per_channel:
+                model = keys.topic_for_key(channel.topic, RID).model
                 v = validators.setdefault(
-                    schema.id, jsonschema.Draft202012Validator(json.loads(schema.data))
+                    schema.id, jsonschema.Draft202012Validator(s.json_schema(model))
                 )
                 v.validate(json.loads(message.data))
     return counts
@@ -109,6 +114,11 @@ def test_scripted_teleop_episode_is_recorded_and_succeeds(router, session, tmp_p
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     ep = meta["episode"]
     assert ep["outcome"] == "success" and ep["operator"] == "scripted"
+    # one time base: the lockstep robot's sim-time stamps moved onto the Unix epoch
+    assert int(ep["sim_time_offset_ns"]) > 10**18
+    with open(files[0], "rb") as f:
+        skew = [abs(m.publish_time - m.log_time) for _, _, m in make_reader(f).iter_messages()]
+    assert max(skew) < 30 * 10**9, max(skew) / 1e9  # all within the episode, on one epoch
     assert json.loads(ep["bottle_kinds"])[0] and ep["scenario_seed"] == "3"
     assert ep["software_version"] and ep["task"]
     # the recorded truth agrees with the operator: every stage reached
