@@ -1,7 +1,8 @@
 """MCAP episode files: channels named by Zenoh key, JSON messages with JSON Schemas.
 
-Every channel's schema is the message model's JSON Schema (encoding `jsonschema`),
-images are foxglove.CompressedImage in JSON, so files open in Foxglove as they are.
+Every channel's schema is the message model's JSON Schema in the subset Foxglove
+parses (`schemas.foxglove_schema`, encoding `jsonschema`), images are
+foxglove.CompressedImage in JSON, so files open in Foxglove as they are.
 Chunks are zstd and small, and the file is flushed often, so a crash loses at most
 the last flush interval; `repair` rewrites a truncated file into a valid one.
 """
