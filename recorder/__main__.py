@@ -81,6 +81,31 @@ def inspect_cmd(file: Path) -> None:
 
 
 @app.command()
+def foxglove(
+    file: Annotated[Path, typer.Argument(help="A recorded episode.")],
+    out: Annotated[Path | None, typer.Option(help="Default: FILE with .3d.mcap.")] = None,
+    plot: Annotated[
+        Path | None, typer.Option(help="Also draw the scene at mid-episode from /tf and /scene.")
+    ] = None,
+) -> None:
+    """Copy an episode with what Foxglove's 3D panel needs: /tf (the robot's link frames
+    from its joint states), /scene (robot shapes, table, bottles) and the robot
+    description as an attachment."""
+    from recorder.scene3d import add_3d, plot_3d
+
+    if not file.is_file():
+        raise typer.BadParameter(f"no such file: {file}")
+    dst = out or file.with_suffix(".3d.mcap")
+    if dst.exists():
+        raise typer.BadParameter(f"{dst} exists; name another --out")
+    counts = add_3d(file, dst)
+    typer.echo(f"wrote {dst}: {counts['tf']} transforms, {counts['scene']} scene updates")
+    if plot is not None:
+        plot_3d(dst, plot)
+        typer.echo(f"drew {plot}")
+
+
+@app.command()
 def repair(
     file: Path,
     out: Annotated[

@@ -56,6 +56,7 @@ from schemas.messages import (
     Wrench,
     now_ns,
 )
+from schemas.scene3d import FrameTransforms, SceneUpdate
 from schemas.wire import Wire, from_wire, to_wire
 
 __all__ = [
@@ -106,6 +107,8 @@ __all__ = [
     "from_wire",
     "foxglove_schema",
     "json_schema",
+    "FrameTransforms",
+    "SceneUpdate",
     "keys",
     "max_bytes",
     "now_ns",
