@@ -72,6 +72,38 @@ def robots(
 
 
 @app.command()
+def view(
+    robot_id: Annotated[str, typer.Option(help="The robot to show.")] = "ghost-01",
+    port: Annotated[int, typer.Option(help="Foxglove WebSocket port.")] = 8765,
+    host: Annotated[str, typer.Option(help="Bind address.")] = "127.0.0.1",
+    connect: ConnectOpt = None,
+    config: ConfigOpt = None,
+) -> None:
+    """Serve a robot live to Foxglove (its WebSocket protocol): every robot key, /tf and
+    /scene. In Foxglove: Open connection, Foxglove WebSocket, ws://HOST:PORT."""
+    import signal
+    import threading
+
+    from deploy.settings import DeploySettings
+    from deploy.view import LiveView
+    from services.fabric import open_session
+
+    s = DeploySettings.load(config, **zenoh_overrides(connect, None, None))
+    setup_logging(s.log_level)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    z = open_session(s.zenoh)
+    live = LiveView(z, robot_id, host, port)
+    print(f"view ready on ws://{host}:{live.port} for {robot_id}", flush=True)
+    try:
+        stop.wait()
+    finally:
+        live.close()
+        z.close()
+
+
+@app.command()
 def router(
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
