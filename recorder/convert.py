@@ -414,7 +414,22 @@ def convert(inputs: list[Path], opts: ConvertOptions) -> ConvertReport:
     files = list(dict.fromkeys([*(p for p in rebuild if p.is_file()), *inputs]))
     results: list[FileResult] = []
     interrupted = False
-    previous = signal.signal(signal.SIGTERM, raise_interrupt)
+    # Ctrl-C / SIGTERM raise KeyboardInterrupt, and are also remembered: library code the
+    # signal lands in may swallow the exception (seen once in CI: a SIGINT during an
+    # episode and the conversion ran to the end), so it is raised again at the next frame
+    # batch or file, where only this code runs.
+    asked = {"stop": False}
+
+    def on_signal(signum: int, frame) -> None:
+        asked["stop"] = True
+        raise_interrupt(signum, frame)
+
+    def check() -> None:
+        if asked["stop"]:
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_signal)
+    previous_int = signal.signal(signal.SIGINT, on_signal)
     progress = Progress(
         "[progress.description]{task.description}",
         BarColumn(),
@@ -428,6 +443,7 @@ def convert(inputs: list[Path], opts: ConvertOptions) -> ConvertReport:
             overall = progress.add_task("episodes", total=len(files))
             seen: set[str] = set()
             for path in files:
+                check()
                 if not path.is_file():
                     results.append(FileResult(path, "skipped", "no such file"))
                     continue
@@ -437,9 +453,12 @@ def convert(inputs: list[Path], opts: ConvertOptions) -> ConvertReport:
                     continue
                 seen.add(sha)
                 frames = progress.add_task(path.name[-40:], total=None)
-                res = conv.convert_file(
-                    path, sha, on_frames=lambda n, t=frames: progress.advance(t, n)
-                )
+
+                def advanced(n: int, task=frames) -> None:
+                    progress.advance(task, n)
+                    check()
+
+                res = conv.convert_file(path, sha, on_frames=advanced)
                 progress.remove_task(frames)
                 results.append(res)
                 if res.status == "skipped":
@@ -450,6 +469,7 @@ def convert(inputs: list[Path], opts: ConvertOptions) -> ConvertReport:
         log.warning("interrupted: finishing the dataset with the episodes converted so far")
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
         conv.finish()
     return ConvertReport(opts.out, results, time.monotonic() - t0, interrupted)
 
