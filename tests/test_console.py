@@ -72,6 +72,22 @@ class Browser:
         self.ws.close()
 
 
+class ToolWatch:
+    """The tool position from the robot's own joint stream: what the arm really did."""
+
+    def __init__(self, session):
+        self.joints = TypedSubscriber(session, keys.joints(RID), s.JointState, handler="latest")
+        self.ik = ToolIK()
+
+    def __call__(self) -> np.ndarray:
+        js = self.joints.drain()
+        assert js is not None
+        return self.ik.tool_pose(np.array(js.position))[0]
+
+    def close(self) -> None:
+        self.joints.close()
+
+
 def owner_within(status: TypedSubscriber, want: str | None, timeout: float = 5.0) -> str | None:
     """The robot's control owner once it is `want` (or whatever it is at the timeout)."""
     end, owner = time.monotonic() + timeout, "unknown"
@@ -158,13 +174,7 @@ def test_an_operator_drives_the_arm_and_records_a_session(console_stack, session
     assert httpx.get(f"{base}/api/whoami", headers=good).json()["operator"] == "alice"
     assert "Enter VR" in httpx.get(base).text and httpx.get(f"{base}/static/console.js").is_success
 
-    joints = TypedSubscriber(session, keys.joints(RID), s.JointState, handler="latest")
-    ik = ToolIK()
-
-    def tool() -> np.ndarray:
-        js = joints.drain()
-        assert js is not None
-        return ik.tool_pose(np.array(js.position))[0]
+    tool = ToolWatch(session)
 
     alice, bob = Browser(port, "alice"), Browser(port, "bob")
     try:
@@ -222,7 +232,7 @@ def test_an_operator_drives_the_arm_and_records_a_session(console_stack, session
     finally:
         alice.close()
         bob.close()
-        joints.close()
+        tool.close()
 
     from recorder.mcap_io import read_metadata
 
@@ -328,13 +338,7 @@ def test_the_page_in_chromium_keyboard_then_webxr(console_stack, session, tmp_pa
     exe = _chromium()
     port, episodes, _ = console_stack
     base = f"http://127.0.0.1:{port}"
-    joints = TypedSubscriber(session, keys.joints(RID), s.JointState, handler="latest")
-    ik = ToolIK()
-
-    def tool() -> np.ndarray:
-        js = joints.drain()
-        assert js is not None
-        return ik.tool_pose(np.array(js.position))[0]
+    tool = ToolWatch(session)
 
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
@@ -389,7 +393,7 @@ def test_the_page_in_chromium_keyboard_then_webxr(console_stack, session, tmp_pa
             page.wait_for_function("window.pnrConsole.holder === null", timeout=10_000)
         finally:
             browser.close()
-            joints.close()
+            tool.close()
     end, files = time.monotonic() + 20, []
     while time.monotonic() < end and not files:
         files = [f for f in episodes.glob("*.mcap") if f.stat().st_size > 0]

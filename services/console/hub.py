@@ -260,16 +260,15 @@ class RobotDesk:
         self._control_changed()
 
     def finish(self, v: Viewer, outcome: Outcome) -> None:
-        with self.lock:
-            self._held_by(v, "handover")
-            self._respond(v.operator, HandoverStatus.FINISHED, outcome=outcome)
-            self._end_handover()
-        self._control_changed()
+        self._close_handover(v, HandoverStatus.FINISHED, outcome=outcome)
 
     def handback(self, v: Viewer, stage: Stage) -> None:
+        self._close_handover(v, HandoverStatus.HANDBACK, stage=stage)
+
+    def _close_handover(self, v: Viewer, status: HandoverStatus, **kw) -> None:
         with self.lock:
             self._held_by(v, "handover")
-            self._respond(v.operator, HandoverStatus.HANDBACK, stage=stage)
+            self._respond(v.operator, status, **kw)
             self._end_handover()
         self._control_changed()
 
