@@ -19,8 +19,8 @@
 # users (sim_robot@ghost-01, ...), which may touch only its keys. More robots: `python -m
 # deploy robots ID ...` writes an override with their services (docs/OPERATIONS.md).
 
-x-python: &python
-  build: { context: .., dockerfile: deploy/Dockerfile }
+x-python: &python  # the torch-free image (deploy/Dockerfile, target services)
+  build: { context: .., dockerfile: deploy/Dockerfile, target: services }
   image: ghost-pnr:latest
   restart: unless-stopped
   volumes:
@@ -91,6 +91,8 @@ services:
 
   policy_server:
     <<: *python
+    build: { context: .., dockerfile: deploy/Dockerfile, target: policy }  # torch, lerobot
+    image: ghost-pnr-policy:latest
     command: ["python", "-m", "services.policy_server"]
     environment:
       PNR_POLICY_CHECKPOINT_ROOTS: '["/data/checkpoints"]'  # nothing else is loaded

@@ -22,6 +22,7 @@ from services.fabric.cli import (
 )
 
 app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
+STOP_DEADLINE_S = 20.0  # a stopped recorder finishes its files within this, or ends anyway
 
 
 @app.command()
@@ -49,8 +50,17 @@ def record(
     )
     setup_logging(s.log_level)
     rec = Recorder(s)
+
+    def stop(*_) -> None:
+        if not rec.stop_event.is_set():
+            # finishing files gets this long; past it the process ends anyway (a file cut
+            # short is readable up to its last flush, `recorder repair` mends its index):
+            # a parent SIGKILLed under load must not leave a recorder draining its queue
+            exit_within(STOP_DEADLINE_S)
+        rec.stop_event.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: rec.stop_event.set())
+        signal.signal(sig, stop)
     if hasattr(signal, "SIGXFSZ"):  # a file-size limit becomes an OSError, not a kill
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     try:

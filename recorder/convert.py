@@ -43,6 +43,24 @@ ROBOT_TYPE = "ghost"
 CONVERTER_VERSION = 1
 WINDOW = 100  # ticks decoded ahead in parallel
 QUEUE = 64  # frames buffered per camera encoder
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def source_path(path: Path) -> str:
+    """An episode's source as recorded in the dataset: relative to the repository when the
+    file lies inside it (the dataset stays valid in another clone), else absolute."""
+    resolved = path.resolve()
+    return (
+        str(resolved.relative_to(REPO_ROOT))
+        if resolved.is_relative_to(REPO_ROOT)
+        else str(resolved)
+    )
+
+
+def source_file(recorded: str) -> Path:
+    """The file a dataset record's `source` names (repository-relative or absolute)."""
+    p = Path(recorded)
+    return p if p.is_absolute() else REPO_ROOT / p
 
 
 @dataclass
@@ -169,7 +187,7 @@ class Converter:
             aside = root.with_name(f"{root.name}.broken-{time.strftime('%Y%m%d-%H%M%S')}")
             log.warning("%s: %s; moved to %s, reconverting its sources", root, problem, aside)
             root.rename(aside)
-            self.rebuild_from = [Path(r["source"]) for r in records]
+            self.rebuild_from = [source_file(r["source"]) for r in records]
             return
         self.done = {r["sha256"]: r for r in records}
 
@@ -336,7 +354,7 @@ class Converter:
         kinds = m.get("bottle_kinds")
         return {
             "episode_index": index,
-            "source": str(path.resolve()),
+            "source": source_path(path),
             "sha256": sha,
             "frames": len(al),
             "trimmed_ticks": al.trimmed,

@@ -293,6 +293,10 @@ class RobotStatus(Stamped):
     scenario_variation: Variation | None = None
     # realtime: p99 lateness of the 50 Hz joint publication since the last 1 Hz status
     loop_late_p99_ms: Annotated[float, Field(ge=0)] | None = None
+    # camera frames that were due but not rendered (its worker still busy), since start:
+    # a robot short of CPU drops images rather than fall behind its clock
+    gripper_frames_skipped: NonNegativeInt = 0
+    head_frames_skipped: NonNegativeInt = 0
 
 
 class ObjectPose(BaseModel):

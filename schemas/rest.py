@@ -57,5 +57,15 @@ class RobotView(BaseModel):
     active_recovery: str | None = None
 
 
-class ErrorBody(BaseModel):
-    detail: Any
+class Problem(BaseModel):
+    """An error body as RFC 9457 problem details (`application/problem+json`): `detail` says
+    what was wrong; extension members carry what a client acts on (`known` cases,
+    validation `errors`)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    type: str = "about:blank"
+    title: str
+    status: int
+    detail: str
+    instance: str | None = None

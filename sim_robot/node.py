@@ -337,7 +337,13 @@ class RobotNode:
                 scenario_split=self.sim.scenario.split,
                 scenario_variation=self.sim.scenario.variation.mode,
                 loop_late_p99_ms=self._late_p99_ms,
+                gripper_frames_skipped=self._skipped("gripper"),
+                head_frames_skipped=self._skipped("head"),
             )
+
+    def _skipped(self, stream: str) -> int:
+        cam = self.cameras.get(stream)
+        return 0 if cam is None else cam.skipped
 
     def _maybe_status(self) -> None:
         t = self.sim.time_ns

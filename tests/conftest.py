@@ -96,3 +96,23 @@ def session(router):
     s = open_session(ZenohSettings(connect=[router]))
     yield s
     s.close()
+
+
+@pytest.fixture(scope="session")
+def checkpoint(tmp_path_factory) -> Path:
+    """A tiny FTACT checkpoint trained by stock lerobot-train on two synthetic episodes,
+    built once per test run (tests copy it before they change anything in it; its
+    dataset is `checkpoint.parents[3] / "ds"`)."""
+    from recorder.convert import ConvertOptions, convert
+    from tests import synthetic_episode as syn
+    from tests.test_trainer import _train
+
+    root = tmp_path_factory.mktemp("policy")
+    srcs = [syn.write_episode(root / f"ep{i}.mcap", 2.0, seed=i) for i in range(2)]
+    convert(srcs, ConvertOptions(out=root / "ds", image_size=(32, 32), progress=False))
+    proc = _train(
+        "--dataset", str(root / "ds"), "--variant", "ftact", "--preset", "tiny",
+        "--out", str(root / "run"),
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return root / "run" / "checkpoints" / "last" / "pretrained_model"

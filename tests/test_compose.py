@@ -33,11 +33,11 @@ from services.fabric import (
     query,
 )
 from tests.conftest import ROOT, free_port, queued
-from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
 
 COMPOSE = ROOT / "deploy" / "docker-compose.yml"
 ROUTER_CONF = ROOT / "deploy" / "zenoh" / "router.json5"
 RID = "ghost-01"
+TORCH_FREE = ROOT / "tests" / "torch_free"  # a sitecustomize that refuses torch and lerobot
 READY = {"services.teleop": "standby"}
 
 
@@ -128,6 +128,34 @@ def test_compose_runs_what_the_launcher_runs(secrets_dir):
     assert composed == launched
 
 
+def test_only_the_policy_server_gets_the_image_with_torch(secrets_dir):
+    """Compose builds the torch-free `services` target for everything but the policy
+    server, and that target installs the lock without the `policy` extra: no torch, no
+    lerobot (the secured-stack test runs those services with both imports refused)."""
+    doc = yaml.safe_load(compose_config(_env_file(secrets_dir / "compose.env")).stdout)
+    targets = {n: svc["build"]["target"] for n, svc in doc["services"].items() if "build" in svc}
+    assert targets.pop("policy_server") == "policy"
+    assert set(targets.values()) == {"services"} and "supervisor" in targets
+    stages = {
+        line.split()[-1]: line
+        for line in (ROOT / "deploy" / "Dockerfile").read_text().splitlines()
+        if line.startswith("FROM ")
+    }
+    assert {"services", "policy", "build-services", "build-policy"} <= set(stages)
+    uv = shutil.which("uv") or str(ROOT / ".tools" / "bin" / "uv")
+
+    def locked(*extra: str) -> set[str]:
+        out = subprocess.run(
+            [uv, "export", "--frozen", "--no-dev", "--no-hashes", "--no-emit-project", *extra],
+            cwd=ROOT, capture_output=True, text=True, check=True,
+        ).stdout  # fmt: skip
+        return {ln.split("==")[0] for ln in out.splitlines() if "==" in ln}
+
+    services, policy = locked(), locked("--extra", "policy")
+    assert not {"torch", "lerobot", "torchvision"} & services
+    assert {"torch", "lerobot"} <= policy and services < policy
+
+
 def _local(value: str, subst: dict[str, str]) -> str:
     for a, b in subst.items():
         value = value.replace(a, b)
@@ -135,7 +163,7 @@ def _local(value: str, subst: dict[str, str]) -> str:
 
 
 @pytest.fixture
-def secured_stack(tmp_path, secrets_dir, checkpoint):  # noqa: F811
+def secured_stack(tmp_path, secrets_dir, checkpoint):
     """Compose's services as local processes against the compose router config."""
     zport, port = free_port(), free_port()
     data = tmp_path / "data"
@@ -169,13 +197,16 @@ def secured_stack(tmp_path, secrets_dir, checkpoint):  # noqa: F811
             argv[argv.index("--port") + 1] = str(
                 port if module == "services.supervisor" else free_port()
             )
+        svc_env = {k: _local(str(v), subst) for k, v in svc["environment"].items()}
+        if svc["build"]["target"] == "services":  # the torch-free image: no torch here either
+            svc_env["PYTHONPATH"] = str(TORCH_FREE)
         services.append(
             Service(
                 name,
                 module,
                 tuple(argv[argv.index("-m") + 2 :]),
                 ready=READY.get(module, "ready"),
-                env={k: _local(str(v), subst) for k, v in svc["environment"].items()},
+                env=svc_env,
             )
         )
     launcher = Launcher(services, tmp_path / "logs")

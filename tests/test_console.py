@@ -22,7 +22,6 @@ from schemas import keys
 from services.fabric import TypedSubscriber
 from sim_robot.kinematics import ToolIK
 from tests.conftest import ROOT, free_port, spawn, stop
-from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
 
 RID = "ghost-01"
 OPERATORS = {"alice": "alice-token-1", "bob": "bob-token-2"}
@@ -169,7 +168,9 @@ def test_an_operator_drives_the_arm_and_records_a_session(console_stack, session
     base = f"http://127.0.0.1:{port}"
     assert httpx.get(f"{base}/api/whoami").status_code == 401
     bad = {"Authorization": "Bearer alice:wrong"}
-    assert httpx.get(f"{base}/api/whoami", headers=bad).status_code == 401
+    refused = httpx.get(f"{base}/api/whoami", headers=bad)
+    assert refused.status_code == 401 and refused.headers["www-authenticate"] == "Bearer"
+    assert refused.json()["detail"].startswith("log in")  # RFC 9457 problem details
     good = {"Authorization": f"Bearer alice:{OPERATORS['alice']}"}
     assert httpx.get(f"{base}/api/whoami", headers=good).json()["operator"] == "alice"
     assert "Enter VR" in httpx.get(base).text and httpx.get(f"{base}/static/console.js").is_success
@@ -256,7 +257,7 @@ def test_an_operator_drives_the_arm_and_records_a_session(console_stack, session
     assert len(report.converted) == 1, report.results
 
 
-def test_a_handover_goes_to_the_one_operator_who_accepts_it(router, tmp_path, checkpoint,  # noqa: F811
+def test_a_handover_goes_to_the_one_operator_who_accepts_it(router, tmp_path, checkpoint,
                                                             monkeypatch):  # fmt: skip
     """The supervisor escalates a tiny FTACT's recovery; both operators see the request,
     bob (in chromium) takes it, alice is refused and sees it taken, bob drives and

@@ -14,7 +14,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from recorder.convert import EPISODES_FILE, ConvertOptions, convert
+from recorder.convert import EPISODES_FILE, ConvertOptions, convert, source_file, source_path
 from tests import synthetic_episode as syn
 from tests.conftest import ROOT
 
@@ -173,3 +173,12 @@ def test_an_interrupted_conversion_resumes_without_duplicates(tmp_path, how):
     ds = _load(out)
     assert ds.num_episodes == 3 and len(ds) == 3 * 400
     ds[len(ds) - 1]  # the last frame's video decodes
+
+
+def test_episode_sources_are_recorded_relative_to_the_repository(tmp_path):
+    inside = ROOT / "data" / "episodes" / "ep.mcap"  # need not exist
+    assert source_path(inside) == "data/episodes/ep.mcap"  # valid in any clone
+    assert source_file("data/episodes/ep.mcap") == inside
+    outside = tmp_path / "ep.mcap"
+    assert source_path(outside) == str(outside.resolve())  # elsewhere: absolute
+    assert source_file(str(outside.resolve())) == outside.resolve()

@@ -26,7 +26,6 @@ from recorder.repair import repair
 from schemas import keys
 from services.fabric import TypedSubscriber, ZenohSettings, open_session, query
 from tests.conftest import free_port
-from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
 
 RID = "ghost-01"
 TOKEN = "fault-token"
@@ -120,7 +119,7 @@ class Stack:
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory, checkpoint):  # noqa: F811
+def stack(tmp_path_factory, checkpoint):
     st = Stack(tmp_path_factory.mktemp("faults"), checkpoint)
     try:  # a stack that never got ready is stopped too, not left running
         st.launcher.start(ready_timeout_s=180)
@@ -174,9 +173,8 @@ def test_a_flood_of_malformed_messages_on_every_key_is_rejected_and_counted(stac
         assert before is not None  # still publishing
         assert httpx.get(f"{stack.base}/healthz", timeout=5).status_code == 200
         metrics = httpx.get(f"{stack.base}/metrics", timeout=5, headers=AUTH).text
-        counts = [
-            float(v) for v in re.findall(r'pnr_rejected_messages\{key="[^"]+"\} (\S+)', metrics)
-        ]
+        rejected = r'pnr_rejected_messages_total\{key="[^"]+"\} (\S+)'
+        counts = [float(v) for v in re.findall(rejected, metrics)]
         assert counts and sum(counts) > 0, metrics[-800:]
         for child in stack.launcher.children:
             assert child.proc.poll() is None and child.restarts == 0, child.service.name

@@ -10,12 +10,11 @@ import sys
 import pytest
 
 from tests.conftest import ROOT
-from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
 from trainer.train import dataset_size
 
 
 @pytest.mark.timeout(1200)
-def test_one_flywheel_round_turns_an_escalation_into_data_and_a_new_policy(checkpoint, tmp_path):  # noqa: F811, E501
+def test_one_flywheel_round_turns_an_escalation_into_data_and_a_new_policy(checkpoint, tmp_path):  # noqa: E501
     base_ds = checkpoint.parents[3] / "ds"
     out = tmp_path / "fw"
     args = [

@@ -116,7 +116,7 @@ def test_no_payload_on_any_key_stops_a_service(router, session, tmp_path, monkey
         rejected = [
             float(line.rsplit(" ", 1)[1])
             for line in metrics.splitlines()
-            if line.startswith("pnr_rejected_messages{")
+            if line.startswith("pnr_rejected_messages_total{")
         ]
         assert sum(rejected) > 10, metrics  # the status keys it follows were fuzzed too
         status = _latest_status(session)

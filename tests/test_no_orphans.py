@@ -13,7 +13,6 @@ import psutil
 import pytest
 
 from tests.conftest import ROOT, free_port
-from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
 
 
 def _command(what: str, tmp_path, ckpt) -> tuple[list[str], list[str]]:
@@ -58,7 +57,7 @@ COLLECT_HANG = pytest.mark.xfail(
     ["deploy up", "deploy demo", pytest.param("recorder collect", marks=COLLECT_HANG),
      "trainer eval"],
 )  # fmt: skip
-def test_sigkill_leaves_no_child_behind(what, tmp_path, checkpoint):  # noqa: F811
+def test_sigkill_leaves_no_child_behind(what, tmp_path, checkpoint):
     argv, wanted = _command(what, tmp_path, checkpoint)
     env = {**os.environ, "PNR_API_TOKEN": "t"}
     proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
@@ -90,7 +89,7 @@ def test_sigkill_leaves_no_child_behind(what, tmp_path, checkpoint):  # noqa: F8
             proc.kill()
 
 
-def test_an_eval_that_fails_after_its_stack_started_stops_it(tmp_path, checkpoint):  # noqa: F811
+def test_an_eval_that_fails_after_its_stack_started_stops_it(tmp_path, checkpoint):
     import shutil
 
     broken = tmp_path / "broken"

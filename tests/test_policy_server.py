@@ -8,14 +8,11 @@ import numpy as np
 import pytest
 
 import schemas as s
-from recorder.convert import ConvertOptions, convert
 from schemas import keys
 from services.fabric import TypedSubscriber, query
 from services.policy_server.chunks import ActionSchedule, check_chunk
 from sim_robot.model.robot import HOME
-from tests import synthetic_episode as syn
 from tests.conftest import queued, spawn, stop
-from tests.test_trainer import _train
 
 RID = "ghost-01"
 
@@ -45,25 +42,6 @@ def test_invalid_chunks_are_named():
     out[4, 0] = 0.9  # rail limit 0.5
     assert "outside" in check_chunk(out, HOME, 0.6, 0.05)
     assert "shape" in check_chunk(ok[:, :9], HOME, 0.6, 0.05)
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    root = tmp_path_factory.mktemp("policy")
-    srcs = [syn.write_episode(root / f"ep{i}.mcap", 2.0, seed=i) for i in range(2)]
-    convert(srcs, ConvertOptions(out=root / "ds", image_size=(32, 32), progress=False))
-    proc = _train(
-        "--dataset",
-        str(root / "ds"),
-        "--variant",
-        "ftact",
-        "--preset",
-        "tiny",
-        "--out",
-        str(root / "run"),
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return root / "run" / "checkpoints" / "last" / "pretrained_model"
 
 
 @pytest.fixture

@@ -16,7 +16,6 @@ from schemas import keys
 from services.fabric import TypedSubscriber
 from sim_robot.judge import StageJudge
 from tests.conftest import free_port, queued, spawn, stop
-from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
 
 RID = "ghost-01"
 TOKEN = "e2e-token"
@@ -73,7 +72,7 @@ def start_stack(router, tmp_path, ckpt, monkeypatch, operator: bool):
 
 
 @pytest.fixture
-def stack(router, tmp_path, checkpoint, monkeypatch):  # noqa: F811
+def stack(router, tmp_path, checkpoint, monkeypatch):
     base, procs = start_stack(router, tmp_path, checkpoint, monkeypatch, operator=True)
     yield base, procs
     for p in reversed(procs):
@@ -81,7 +80,7 @@ def stack(router, tmp_path, checkpoint, monkeypatch):  # noqa: F811
 
 
 @pytest.fixture
-def stack_without_operator(router, tmp_path, checkpoint, monkeypatch):  # noqa: F811
+def stack_without_operator(router, tmp_path, checkpoint, monkeypatch):
     base, procs = start_stack(router, tmp_path, checkpoint, monkeypatch, operator=False)
     yield base, procs
     for p in reversed(procs):
@@ -165,7 +164,7 @@ def test_killing_the_policy_server_escalates_and_the_robot_holds(stack_without_o
 def test_the_operator_hands_back_and_the_policy_resumes_at_that_stage(
     router,
     tmp_path,
-    checkpoint,  # noqa: F811
+    checkpoint,
     monkeypatch,
 ):
     monkeypatch.setenv("PNR_TELEOP_HANDBACK_AT", "press")  # "finish this for me" after Pick

@@ -105,15 +105,11 @@ def test_streams_at_nominal_rates_to_a_plain_zenoh_subscriber(router):
     conf.insert_json5("connect/endpoints", json.dumps([router]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     plain = zenoh.open(conf)
-    arrivals: dict[str, list[float]] = defaultdict(list)
-    payloads: dict[str, list[tuple[bytes, bytes | None]]] = defaultdict(list)
+    samples: dict[str, list[tuple[bytes, bytes | None]]] = defaultdict(list)
 
     def on_sample(smp: zenoh.Sample) -> None:
-        k = str(smp.key_expr)
-        arrivals[k].append(time.monotonic())
-        if len(payloads[k]) < 20:
-            att = smp.attachment
-            payloads[k].append((smp.payload.to_bytes(), att.to_bytes() if att else None))
+        att = smp.attachment
+        samples[str(smp.key_expr)].append((smp.payload.to_bytes(), att.to_bytes() if att else None))
 
     try:
         time.sleep(3.0)  # let the robot and its camera workers reach steady state
@@ -132,18 +128,33 @@ def test_streams_at_nominal_rates_to_a_plain_zenoh_subscriber(router):
         keys.status(RID),
         keys.sim_truth(RID),
     ]
+    # rates on the robot's own stamps: how often it publishes per second of its clock,
+    # whatever a busy test machine does to arrival times; a camera frame the robot could
+    # not render in time is skipped and counted in its status, and counts as published
+    statuses = [s.from_wire(s.RobotStatus, p, a) for p, a in samples[keys.status(RID)]]
+    assert len(statuses) > 2, "no status"
+    first, last = statuses[0], statuses[-1]
+    span_s = (last.stamp_ns - first.stamp_ns) / 1e9
+    assert 0.8 <= (len(statuses) - 1) / span_s <= 1.3  # 1 Hz plus on-change updates
     for key in expected:
-        times = arrivals[key]
-        assert len(times) > 2, f"{key}: nothing received"
-        rate = (len(times) - 1) / (times[-1] - times[0])
         if key == keys.status(RID):
-            assert 0.8 <= rate <= 1.3, (key, rate)  # 1 Hz plus on-change updates
-        else:
-            assert rate == pytest.approx(nominal[key], rel=0.03), (key, rate)
-    for key, items in payloads.items():
+            continue
+        model = keys.topic_for_key(key, RID).model
+        stamps = [s.from_wire(model, p, a).stamp_ns for p, a in samples[key]]
+        assert len(stamps) > 2, f"{key}: nothing received"
+        assert stamps == sorted(stamps), key
+        inside = [t for t in stamps if first.stamp_ns < t <= last.stamp_ns]
+        skipped = 0
+        if model is s.CompressedImage:
+            cam = "head" if key.endswith("head") else "gripper"
+            field = f"{cam}_frames_skipped"
+            skipped = getattr(last, field) - getattr(first, field)
+        rate = (len(inside) + skipped) / span_s
+        assert rate == pytest.approx(nominal[key], rel=0.03), (key, rate, skipped)
+    for key, items in samples.items():
         topic = keys.topic_for_key(key, RID)
         assert topic is not None, key
-        for payload, att in items:
+        for payload, att in items[:20]:
             if topic.model is s.CompressedImage:
                 img = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_COLOR)
                 assert img is not None and img.shape[0] == 480, key

@@ -50,12 +50,21 @@ def test_mutations_need_the_token_and_cases_are_a_registry(api):
     assert client.post("/v1/recoveries", json=body).status_code == 401
     bad = client.post("/v1/recoveries", json=body, headers={"Authorization": "Bearer nope"})
     assert bad.status_code == 401 and "invalid token" in bad.text
+    assert bad.headers["www-authenticate"] == "Bearer"  # RFC 6750
+    lower = {"Authorization": f"bearer {TOKEN}"}  # schemes are case-insensitive (RFC 9110)
+    assert client.get("/v1/recoveries", headers=lower).status_code == 200
     r = client.post("/v1/recoveries", json={**body, "case": "spilled_milk"}, headers=AUTH)
-    assert r.status_code == 422 and r.json()["detail"]["known"] == ["fallen_bottle"]
+    assert r.status_code == 422 and r.headers["content-type"] == "application/problem+json"
+    problem = r.json()  # RFC 9457, with what a client acts on as an extension member
+    assert problem["status"] == 422 and problem["title"].startswith("Unprocessable")
+    assert problem["detail"] == "unknown case 'spilled_milk'" and problem["type"] == "about:blank"
+    assert problem["known"] == ["fallen_bottle"] and problem["instance"] == "/v1/recoveries"
     r = client.post("/v1/recoveries", json={**body, "robot_id": "bad id!"}, headers=AUTH)
     assert r.status_code == 422
     r = client.post("/v1/recoveries", json={**body, "robot_id": "-x"}, headers=AUTH)
     assert r.status_code == 422 and "invalid id" in r.text  # the key rule, not a 500 later
+    assert r.json()["detail"].startswith("body.robot_id: ")  # where, then why
+    assert r.json()["errors"][0]["loc"] == ["body", "robot_id"]
     odd_header = {"Authorization": "Bearer tökén".encode()}
     odd = client.post("/v1/recoveries", json=body, headers=odd_header)
     assert odd.status_code == 401  # a non-ASCII token is just a wrong token
@@ -66,7 +75,17 @@ def test_mutations_need_the_token_and_cases_are_a_registry(api):
     assert client.get("/v1/recoveries/nope", headers=AUTH).status_code == 404
     assert client.get("/healthz").json() == {"status": "ok"}
     assert client.get("/readyz").status_code == 200
-    assert "/v1/recoveries" in client.get("/openapi.json", headers=AUTH).json()["paths"]
+    spec = client.get("/openapi.json", headers=AUTH).json()
+    assert "/v1/recoveries" in spec["paths"]
+    assert spec["components"]["securitySchemes"]["bearer"] == {
+        "type": "http",
+        "scheme": "bearer",
+        "description": spec["components"]["securitySchemes"]["bearer"]["description"],
+    }
+    create = spec["paths"]["/v1/recoveries"]["post"]
+    assert create["security"] == [{"bearer": []}]
+    assert "application/problem+json" in create["responses"]["409"]["content"]
+    assert "HTTPValidationError" not in str(spec)  # 422s are problem details too
 
 
 def test_a_recovery_on_a_dead_robot_fails_with_the_reason(api):
@@ -83,11 +102,23 @@ def test_a_recovery_on_a_dead_robot_fails_with_the_reason(api):
     assert kinds == ["created", "finished"]
     stream = client.get(f"/v1/recoveries/{rid}/events", headers=AUTH)
     assert stream.status_code == 200 and stream.text.count("event: ") == 2
-    assert "event: finished" in stream.text
+    assert (
+        "event: finished" in stream.text and "id: 0\n" in stream.text and "id: 1\n" in stream.text
+    )
+    # a reconnecting EventSource sends the last id it saw and gets only what came after
+    resumed = client.get(
+        f"/v1/recoveries/{rid}/events", headers={**AUTH, "Last-Event-ID": "0"}
+    ).text
+    assert resumed.count("event: ") == 1 and "event: finished" in resumed and "id: 1\n" in resumed
+    odd = client.get(f"/v1/recoveries/{rid}/events", headers={**AUTH, "Last-Event-ID": "x"})
+    assert odd.status_code == 400 and "Last-Event-ID" in odd.json()["detail"]
     assert [d["id"] for d in client.get("/v1/recoveries", headers=AUTH).json()] == [rid]
     metrics = client.get("/metrics", headers=AUTH).text
     assert "pnr_recoveries_created_total 1.0" in metrics
     assert 'pnr_recoveries_finished_total{state="failed"} 1.0' in metrics
+    assert 'pnr_recovery_duration_seconds_count{state="failed"} 1.0' in metrics
+    assert "_created" not in metrics.replace("pnr_recoveries_created_total", "")  # no timestamps
+    assert 'pnr_rejected_messages_total{key="robot/*/status"} 0.0' in metrics  # a counter
 
 
 def test_reads_need_a_token_bodies_are_capped_and_so_are_event_streams(router, session, tmp_path):
@@ -114,6 +145,8 @@ def test_reads_need_a_token_bodies_are_capped_and_so_are_event_streams(router, s
                 "/v1/recoveries", content=huge, headers={"Content-Type": "application/json"}
             )
             assert r.status_code == 413  # before the token is even looked at
+            assert r.headers["content-type"] == "application/problem+json"
+            assert r.json()["status"] == 413 and "over" in r.json()["detail"]
             chunked = client.post(
                 "/v1/recoveries",
                 content=iter([b"{" + b" " * 40_000] * 3),  # no Content-Length: counted
@@ -204,9 +237,26 @@ ODD_AUTH = [
     AUTH,
     {"Authorization": "Bearer"},
     {"Authorization": "Basic dXNlcjpwYXNz"},
-    {"Authorization": f"bearer {TOKEN}"},
     {"Authorization": f"Bearer {TOKEN} extra"},
     {"Authorization": "Bearer " + "x" * 5000},
     {"Authorization": "Bearer \t\t"},
     {},
-]  # (non-ASCII tokens: test_mutations_need_the_token..., sent as bytes)
+]  # (the scheme is case-insensitive, RFC 9110: `bearer TOKEN` is the good token too;
+#    non-ASCII tokens: test_mutations_need_the_token..., sent as bytes)
+
+
+def test_stage_durations_are_histograms_on_the_robots_clock(api):
+    from schemas import Stage
+    from services.stages import StageEvent
+
+    client, sup = api
+    doc = {"id": "r-timed", "robot_id": "ghost-06", "case": "fallen_bottle", "state": "running",
+           "checkpoint": None, "created_ns": 1, "updated_ns": 1, "reason": None,
+           "stages": {"pick": {}}, "escalation": None, "events": []}  # fmt: skip
+    sup.store.save(doc)
+    sup.stage_event(doc, StageEvent("started", Stage.PICK, t=10.0))
+    sup.stage_event(doc, StageEvent("confirmed", Stage.PICK, t=14.0, at=13.5))  # decided later
+    metrics = client.get("/metrics", headers=AUTH).text
+    assert 'pnr_stage_duration_seconds_count{stage="pick"} 1.0' in metrics
+    assert 'pnr_stage_duration_seconds_sum{stage="pick"} 3.5' in metrics  # when it happened
+    assert 'pnr_stage_duration_seconds_bucket{le="2.0",stage="pick"} 0.0' in metrics

@@ -14,7 +14,6 @@ import psutil
 import pytest
 
 from tests.conftest import ROOT, output_after_stop
-from tests.test_policy_server import checkpoint  # noqa: F401 - the tiny FTACT fixture
 from trainer.evaluate import summarize
 from trainer.journal import JournalError, TrialJournal, journal_path
 from trainer.report import paired, results_markdown
@@ -32,7 +31,7 @@ def test_wilson_and_mcnemar():
     assert mcnemar_exact(3, 3) == 1.0
 
 
-def test_eval_compare_and_table(checkpoint, tmp_path):  # noqa: F811
+def test_eval_compare_and_table(checkpoint, tmp_path):
     out = tmp_path / "evals" / "tiny.json"
     proc = subprocess.run(
         [
@@ -103,7 +102,7 @@ def _eval_args(ckpt, out, *extra: str) -> list[str]:
             "--out", str(out), *extra]  # fmt: skip
 
 
-def test_a_policy_that_stops_itself_fails_its_trial(checkpoint, tmp_path):  # noqa: F811
+def test_a_policy_that_stops_itself_fails_its_trial(checkpoint, tmp_path):
     out = tmp_path / "evals" / "stopped.json"
     env = {**os.environ, "PNR_POLICY_MAX_JUMP_RAD": "1e-6"}  # every chunk is invalid
     proc = subprocess.run(
@@ -125,7 +124,7 @@ def _stack_after_first_trial(proc: subprocess.Popen, journal) -> list[psutil.Pro
     return psutil.Process(proc.pid).children(recursive=True)
 
 
-def test_sigterm_stops_the_eval_and_its_stack_and_resume_keeps_its_trials(checkpoint, tmp_path):  # noqa: F811, E501
+def test_sigterm_stops_the_eval_and_its_stack_and_resume_keeps_its_trials(checkpoint, tmp_path):  # noqa: E501
     out = tmp_path / "evals" / "cut.json"
     journal = journal_path(out)
     args = _eval_args(checkpoint, out, "--max-sim-s", "2", "--workers", "2", "--seed", "100")
@@ -164,7 +163,7 @@ def test_sigterm_stops_the_eval_and_its_stack_and_resume_keeps_its_trials(checkp
     assert not journal.exists()
 
 
-def test_a_stack_part_that_dies_ends_the_eval_promptly_and_keeps_its_trials(checkpoint, tmp_path):  # noqa: F811, E501
+def test_a_stack_part_that_dies_ends_the_eval_promptly_and_keeps_its_trials(checkpoint, tmp_path):  # noqa: E501
     out = tmp_path / "evals" / "died.json"
     journal = journal_path(out)
     args = _eval_args(checkpoint, out, "--max-sim-s", "2", "--workers", "2", "--trials", "50")
@@ -185,7 +184,7 @@ def test_a_stack_part_that_dies_ends_the_eval_promptly_and_keeps_its_trials(chec
 
 
 @pytest.mark.timeout(900)
-def test_eval_from_a_stage_hands_the_robot_over_and_judges_the_rest(checkpoint, tmp_path):  # noqa: F811, E501
+def test_eval_from_a_stage_hands_the_robot_over_and_judges_the_rest(checkpoint, tmp_path):  # noqa: E501
     out = tmp_path / "evals" / "from.json"
     proc = subprocess.run(
         _eval_args(checkpoint, out, "--trials", "2", "--max-sim-s", "3", "--from-stage",
@@ -226,7 +225,7 @@ def test_eval_from_a_stage_hands_the_robot_over_and_judges_the_rest(checkpoint, 
     assert t["stages"]["place"] is None and not t.get("operator_failed")
 
 
-def test_eval_refuses_seeds_the_checkpoint_was_trained_on(checkpoint, tmp_path):  # noqa: F811
+def test_eval_refuses_seeds_the_checkpoint_was_trained_on(checkpoint, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(checkpoint, run / "checkpoints" / "last" / "pretrained_model")
     rec = json.loads((checkpoint.parents[2] / "pnr_train.json").read_text())
@@ -275,7 +274,7 @@ def test_journal_keeps_whole_lines_under_the_same_conditions(tmp_path):
         TrialJournal(path, cond).open(resume=True)
 
 
-def test_probe_swaps_inputs_per_stage(checkpoint, tmp_path):  # noqa: F811
+def test_probe_swaps_inputs_per_stage(checkpoint, tmp_path):
     dataset = checkpoint.parents[3] / "ds"  # the fixture's synthetic episodes (no truth)
     out = tmp_path / "probe.json"
     proc = subprocess.run(

@@ -29,6 +29,10 @@ def train_cmd(
     steps: Annotated[int | None, typer.Option(help="Override the preset's steps.")] = None,
     batch_size: Annotated[int | None, typer.Option(help="Override the batch size.")] = None,
     log_freq: Annotated[int | None, typer.Option(help="Override the log interval.")] = None,
+    save_freq: Annotated[
+        int | None,
+        typer.Option(help="Checkpoint every N steps (default: the preset's); a resume may change it."),
+    ] = None,
     device: Annotated[
         str | None, typer.Option(help="cuda, cpu (default: cuda if present).")
     ] = None,
@@ -70,6 +74,7 @@ def train_cmd(
         steps=steps,
         batch_size=batch_size,
         log_freq=log_freq,
+        save_freq=save_freq,
         device=device,
         amp=amp,
         imagenet=imagenet,

@@ -37,6 +37,7 @@ class TrainRequest:
     steps: int | None = None
     batch_size: int | None = None
     log_freq: int | None = None
+    save_freq: int | None = None  # checkpoint interval; None: the preset's
     device: str | None = None  # default: cuda when present
     amp: str = "auto"  # auto: on for CUDA and for CPUs with AMX bf16 units; on; off
     imagenet: bool = False
@@ -132,6 +133,7 @@ def lerobot_args(
         if not cfg.is_file():
             raise TrainError(f"nothing to resume: {cfg} does not exist")
         extra = [f"--steps={req.steps}"] if req.steps else []
+        extra += [f"--save_freq={req.save_freq}"] if req.save_freq else []
         # the dataset given now: the same folder grown (interventions), or its copy
         return [
             "--resume=true",
@@ -154,7 +156,7 @@ def lerobot_args(
         f"--steps={req.steps or preset.steps}",
         f"--batch_size={req.batch_size or preset.batch_size}",
         f"--num_workers={preset.num_workers}",
-        f"--save_freq={min(preset.save_freq, req.steps or preset.steps)}",
+        f"--save_freq={min(req.save_freq or preset.save_freq, req.steps or preset.steps)}",
         f"--log_freq={req.log_freq or preset.log_freq}",
         f"--seed={req.seed}",
     ]

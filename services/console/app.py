@@ -23,6 +23,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.websockets import WebSocketDisconnect
 
 from schemas import Outcome, Stage
+from services import problems
 from services.console.hub import Refused, RobotDesk, Viewer
 
 STATIC = Path(__file__).parent / "static"
@@ -45,7 +46,9 @@ def operator(request: Request, authorization: Annotated[str | None, Header()] = 
     cred = (authorization or "").removeprefix("Bearer ").strip()
     name = check_operator(request.app.state.tokens, cred)
     if name is None:
-        raise HTTPException(401, "log in: Authorization: Bearer NAME:TOKEN")
+        raise HTTPException(
+            401, "log in: Authorization: Bearer NAME:TOKEN", {"WWW-Authenticate": "Bearer"}
+        )
     return name
 
 
@@ -149,6 +152,7 @@ def make_app(desks: dict[str, RobotDesk], tokens: dict[str, str]) -> FastAPI:
     app.include_router(api)
     app.add_api_websocket_route("/ws/{rid}", robot_socket)
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    problems.install(app)
 
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:

@@ -1,63 +1,80 @@
 """The REST API (FastAPI): recoveries, robots, health and metrics.
 
-Every call but the health probes needs `Authorization: Bearer <token>`: mutations the
-operator token (PNR_API_TOKEN), reads that one or the read-only token for dashboards
-(PNR_API_READ_TOKEN); OpenAPI docs at /docs and /openapi.json, read-only too. Bodies
-over `max_body_bytes` get 413 before anything reads them; event streams are capped.
+Every call but the health probes needs `Authorization: Bearer <token>` (the OpenAPI
+`bearer` scheme): mutations the operator token (PNR_API_TOKEN), reads that one or the
+read-only token for dashboards (PNR_API_READ_TOKEN); OpenAPI docs at /docs and
+/openapi.json, read-only too. Errors are RFC 9457 problem details. Bodies over
+`max_body_bytes` get 413 before anything reads them; event streams are capped and carry
+ids, so a reconnecting client resumes with Last-Event-ID.
 """
 
 from __future__ import annotations
 
 import asyncio
-import json
 import secrets
+from collections.abc import AsyncIterator
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Request
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import PlainTextResponse, StreamingResponse
+from fastapi.responses import PlainTextResponse
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.sse import EventSourceResponse, ServerSentEvent
 from prometheus_client import generate_latest
 
-from schemas.rest import ErrorBody, Recovery, RecoveryCreate, RobotView
+from schemas.rest import Recovery, RecoveryCreate, RobotView
+from services import problems
 from services.supervisor.cases import CASES
 from services.supervisor.core import Conflict, Supervisor
 from services.supervisor.recovery import TERMINAL
 
-NOT_FOUND = {404: {"model": ErrorBody}}
+RETRY_MS = 2000  # an EventSource reconnects after this long, then resumes by Last-Event-ID
+bearer_scheme = HTTPBearer(
+    auto_error=False,  # our own 401 says which token is missing
+    scheme_name="bearer",
+    description="PNR_API_TOKEN (operator: everything) or PNR_API_READ_TOKEN (reads only)",
+)
+Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)]
+UNAUTHENTICATED = {"WWW-Authenticate": "Bearer"}  # RFC 6750
 
 
 def get_supervisor(request: Request) -> Supervisor:
     return request.app.state.supervisor
 
 
-def _bearer(authorization: str | None) -> bytes:
-    if authorization is None or not authorization.startswith("Bearer "):
-        raise HTTPException(401, "missing bearer token (Authorization: Bearer <PNR_API_TOKEN>)")
-    return authorization.removeprefix("Bearer ").strip().encode("utf-8", "surrogateescape")
+def _bearer(creds: HTTPAuthorizationCredentials | None) -> bytes:
+    if creds is None:
+        raise HTTPException(
+            401, "missing bearer token (Authorization: Bearer <PNR_API_TOKEN>)", UNAUTHENTICATED
+        )
+    return creds.credentials.strip().encode("utf-8", "surrogateescape")
 
 
-def require_token(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
+def require_token(request: Request, creds: Credentials) -> None:
     """The operator token: for calls that change something."""
-    if not secrets.compare_digest(_bearer(authorization), request.app.state.token.encode()):
-        raise HTTPException(401, "invalid token")  # bytes: any header value compares
+    if not secrets.compare_digest(_bearer(creds), request.app.state.token.encode()):
+        raise HTTPException(401, "invalid token", UNAUTHENTICATED)  # bytes: any value compares
 
 
-def require_reader(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
+def require_reader(request: Request, creds: Credentials) -> None:
     """The operator token or the read-only one: for calls that only look."""
-    given = _bearer(authorization)
+    given = _bearer(creds)
     tokens = [request.app.state.token, request.app.state.read_token]
     if not any(t and secrets.compare_digest(given, t.encode()) for t in tokens):
-        raise HTTPException(401, "invalid token")
+        raise HTTPException(401, "invalid token", UNAUTHENTICATED)
 
 
 Sup = Annotated[Supervisor, Depends(get_supervisor)]
 READ = [Depends(require_reader)]
-recoveries = APIRouter(prefix="/v1/recoveries", tags=["recoveries"])
+recoveries = APIRouter(
+    prefix="/v1/recoveries", tags=["recoveries"], responses=problems.responses(422)
+)  # every route takes a parameter: bad ones are problem details
 robots = APIRouter(prefix="/v1/robots", tags=["robots"], dependencies=READ)
 health = APIRouter(tags=["health"])  # probes: no token, nothing to read
 metrics_router = APIRouter(tags=["health"], dependencies=READ)
 docs = APIRouter(tags=["docs"], dependencies=READ, include_in_schema=False)
-UNAUTHORIZED = {401: {"model": ErrorBody}}
+UNAUTHORIZED = problems.responses(401)
+NOT_FOUND = problems.responses(404)
 
 
 @recoveries.post(
@@ -65,7 +82,7 @@ UNAUTHORIZED = {401: {"model": ErrorBody}}
     status_code=202,
     response_model=Recovery,
     dependencies=[Depends(require_token)],
-    responses={401: {"model": ErrorBody}, 409: {"model": ErrorBody}, 422: {"model": ErrorBody}},
+    responses=problems.responses(401, 409, 422),
 )
 def create_recovery(body: RecoveryCreate, sup: Sup) -> dict:
     """Start a recovery on a robot; it runs in the background (poll it or stream its events)."""
@@ -77,7 +94,12 @@ def create_recovery(body: RecoveryCreate, sup: Sup) -> dict:
         raise HTTPException(409, str(err)) from None
 
 
-@recoveries.get("", response_model=list[Recovery], dependencies=READ, responses=UNAUTHORIZED)
+@recoveries.get(
+    "",
+    response_model=list[Recovery],
+    dependencies=READ,
+    responses=problems.responses(401, 422),
+)
 def list_recoveries(sup: Sup, robot_id: str | None = None, limit: int = 100) -> list[dict]:
     if not 1 <= limit <= 1000:
         raise HTTPException(422, "limit must be within 1..1000")
@@ -101,7 +123,7 @@ def get_recovery(recovery_id: str, sup: Sup) -> dict:
     "/{recovery_id}/cancel",
     response_model=Recovery,
     dependencies=[Depends(require_token)],
-    responses={**NOT_FOUND, 401: {"model": ErrorBody}},
+    responses={**NOT_FOUND, **UNAUTHORIZED},
 )
 def cancel_recovery(recovery_id: str, sup: Sup) -> dict:
     doc = sup.cancel(recovery_id)
@@ -110,55 +132,57 @@ def cancel_recovery(recovery_id: str, sup: Sup) -> dict:
     return doc
 
 
-@recoveries.get(
-    "/{recovery_id}/events",
-    dependencies=READ,
-    responses={**NOT_FOUND, **UNAUTHORIZED, 503: {"model": ErrorBody}},
-)
-async def recovery_events(recovery_id: str, sup: Sup, request: Request) -> StreamingResponse:
-    """Server-sent events: every RecoveryEvent so far, then live ones until it ends, with
-    a keepalive comment when nothing happened for a while (proxies drop silent streams)."""
+async def event_stream_slot(
+    recovery_id: str,
+    sup: Sup,
+    request: Request,
+    last_event_id: Annotated[str | None, Header()] = None,
+) -> AsyncIterator[int]:
+    """One of the app's capped event-stream slots, held for the response's life; yields the
+    index of the first event to send (after Last-Event-ID when a client resumes)."""
     if sup.store.get(recovery_id) is None:
         raise HTTPException(404, f"no recovery {recovery_id}")
+    first = 0
+    if last_event_id is not None:
+        if not (last_event_id.isascii() and last_event_id.isdigit()) or len(last_event_id) > 9:
+            raise HTTPException(400, f"Last-Event-ID is not an event id: {last_event_id!r}")
+        first = int(last_event_id) + 1
     state = request.app.state
     if state.streams >= sup.s.max_event_streams:
         raise HTTPException(503, f"{state.streams} event streams open (the limit); retry later")
-
-    async def stream():
-        sent, quiet = 0, 0.0
-        while True:
-            doc = sup.store.get(recovery_id)
-            if doc is None:
-                return
-            for ev in doc["events"][sent:]:
-                yield f"event: {ev['kind']}\ndata: {json.dumps(ev)}\n\n"
-                quiet = 0.0
-            sent = len(doc["events"])
-            if doc["state"] in TERMINAL and sent == len(doc["events"]):
-                return
-            if quiet >= sup.s.sse_keepalive_s:
-                yield ": keepalive\n\n"
-                quiet = 0.0
-            await asyncio.sleep(0.1)
-            quiet += 0.1
-
-    return CountedStream(state, stream(), media_type="text/event-stream")
+    state.streams += 1
+    try:
+        yield first
+    finally:
+        state.streams -= 1
 
 
-class CountedStream(StreamingResponse):
-    """A streaming response that holds one of the app's event-stream slots while it is
-    being sent: until it ends or the client goes away."""
-
-    def __init__(self, state, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self._state = state
-        state.streams += 1
-
-    async def __call__(self, scope, receive, send) -> None:
-        try:
-            await super().__call__(scope, receive, send)
-        finally:
-            self._state.streams -= 1
+@recoveries.get(
+    "/{recovery_id}/events",
+    response_class=EventSourceResponse,
+    dependencies=READ,
+    responses={**NOT_FOUND, **problems.responses(400, 401, 503)},
+)
+async def recovery_events(
+    recovery_id: str, sup: Sup, first: Annotated[int, Depends(event_stream_slot)]
+) -> AsyncIterator[ServerSentEvent]:
+    """Server-sent events: every RecoveryEvent so far (from after Last-Event-ID when given),
+    then live ones until the recovery ends. An event's id is its place in the recovery's
+    event list; FastAPI sends a keepalive comment when nothing happened for 15 s
+    (proxies drop silent streams)."""
+    sent = first
+    while True:
+        doc = sup.store.get(recovery_id)
+        if doc is None:
+            return
+        events = doc["events"]
+        for i in range(sent, len(events)):
+            ev = events[i]
+            yield ServerSentEvent(data=ev, event=ev["kind"], id=str(i), retry=RETRY_MS)
+        sent = max(sent, len(events))
+        if doc["state"] in TERMINAL:
+            return
+        await asyncio.sleep(0.1)
 
 
 @robots.get("", response_model=list[RobotView])
@@ -171,7 +195,7 @@ def healthz() -> dict:
     return {"status": "ok"}
 
 
-@health.get("/readyz", responses={503: {"model": ErrorBody}})
+@health.get("/readyz", responses=problems.responses(503))
 def readyz(sup: Sup) -> dict:
     try:
         sup.store.list(limit=1)
@@ -182,7 +206,6 @@ def readyz(sup: Sup) -> dict:
 
 @metrics_router.get("/metrics", response_class=PlainTextResponse, responses=UNAUTHORIZED)
 def metrics(sup: Sup) -> PlainTextResponse:
-    sup.update_stream_metrics()
     return PlainTextResponse(generate_latest(sup.registry).decode(), media_type="text/plain")
 
 
@@ -232,15 +255,15 @@ class BodyLimit:
         await self.app(scope, replay, send)
 
     async def _refuse(self, send) -> None:
-        body = json.dumps({"detail": f"request body over {self.max_bytes} bytes"}).encode()
+        response = problems.problem(413, f"request body over {self.max_bytes} bytes")
         await send(
             {
                 "type": "http.response.start",
                 "status": 413,
-                "headers": [(b"content-type", b"application/json")],
+                "headers": response.raw_headers,
             }
         )
-        await send({"type": "http.response.body", "body": body})
+        await send({"type": "http.response.body", "body": response.body})
 
 
 def create_app(sup: Supervisor, token: str, read_token: str | None = None) -> FastAPI:
@@ -260,4 +283,5 @@ def create_app(sup: Supervisor, token: str, read_token: str | None = None) -> Fa
     for router in (recoveries, robots, health, metrics_router, docs):
         app.include_router(router)
     app.add_middleware(BodyLimit, max_bytes=sup.s.max_body_bytes)
+    problems.install(app)
     return app

@@ -7,8 +7,6 @@ import threading
 import time
 import uuid
 
-from prometheus_client import CollectorRegistry, Counter, Gauge
-
 from schemas import (
     ClockMode,
     HandoverRequest,
@@ -23,6 +21,7 @@ from schemas import (
 from services.fabric import LivelinessWatcher, TypedPublisher, TypedSubscriber, open_session
 from services.stages import StageEvent
 from services.supervisor.cases import CASES, Case
+from services.supervisor.metrics import SupervisorMetrics
 from services.supervisor.recovery import TERMINAL, RecoveryRun
 from services.supervisor.settings import SupervisorSettings
 from services.supervisor.store import RecoveryStore
@@ -55,31 +54,8 @@ class Supervisor:
         self._lock = threading.RLock()
         self.runs: dict[str, RecoveryRun] = {}
         self.token = None
-        self.registry = CollectorRegistry()
-        self.m_created = Counter(
-            "pnr_recoveries_created", "recoveries created", registry=self.registry
-        )
-        self.m_finished = Counter(
-            "pnr_recoveries_finished",
-            "recoveries by final state",
-            ["state"],
-            registry=self.registry,
-        )
-        self.m_escalations = Counter(
-            "pnr_escalations", "escalations by stage", ["stage"], registry=self.registry
-        )
-        self.m_active = Gauge("pnr_recoveries_active", "recoveries running", registry=self.registry)
-        self.m_rejected = Gauge(
-            "pnr_rejected_messages",
-            "malformed messages rejected by the supervisor's subscribers",
-            ["key"],
-            registry=self.registry,
-        )
-
-    def update_stream_metrics(self) -> None:
-        """Copy the subscribers' reject counts into the registry (called per scrape)."""
-        for sub in self._subs:
-            self.m_rejected.labels(sub.key).set(sub.stats.rejected)
+        self.metrics = SupervisorMetrics(self._subs)
+        self.registry = self.metrics.registry
 
     def start(self) -> None:
         from services.fabric import declare_alive
@@ -181,8 +157,8 @@ class Supervisor:
                 "events": [],
             }
             self.store.save(doc)
-            self.m_created.inc()
-            self.m_active.inc()
+            self.metrics.created.inc()
+            self.metrics.active.inc()
             self.event(doc, RecoveryEventKind.CREATED, message=f"case {case}")
             run = RecoveryRun(self, doc)
             self.runs[doc["id"]] = run
@@ -242,6 +218,10 @@ class Supervisor:
         elif ev.kind == "confirmed":
             rec["confirmed_s"] = ev.at if ev.at is not None else ev.t  # when it happened
             rec["evidence"] = ev.evidence  # decided_after_s: how long after that it was decided
+            if rec.get("started_s") is not None:
+                self.metrics.stage_seconds.labels(ev.stage.value).observe(
+                    max(0.0, rec["confirmed_s"] - rec["started_s"])
+                )
             self.event(doc, RecoveryEventKind.STAGE_CONFIRMED, ev.stage, ev.evidence)
 
     def escalate(
@@ -258,7 +238,7 @@ class Supervisor:
             "at_ns": time.time_ns(),
             "operator": None,
         }
-        self.m_escalations.labels(stage.value).inc()
+        self.metrics.escalations.labels(stage.value).inc()
         self.set_state(doc, RecoveryState.ESCALATED.value, why)
         self.event(doc, RecoveryEventKind.STAGE_FAILED, stage, evidence, why)
         self.event(doc, RecoveryEventKind.ESCALATED, stage, evidence, why)
@@ -292,8 +272,10 @@ class Supervisor:
             doc["state"] = state
             doc["reason"] = reason
             self.event(doc, RecoveryEventKind.FINISHED, message=reason)
-        self.m_finished.labels(state).inc()
-        self.m_active.dec()
+        self.metrics.finished.labels(state).inc()
+        self.metrics.active.dec()
+        took_s = (time.time_ns() - doc["created_ns"]) / 1e9
+        self.metrics.recovery_seconds.labels(state).observe(took_s)
         log.info("recovery %s on %s: %s (%s)", doc["id"], doc["robot_id"], state, reason)
 
     def close(self) -> None:

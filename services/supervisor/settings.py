@@ -27,7 +27,6 @@ class SupervisorSettings(ProcessSettings):
     )
     max_body_bytes: int = Field(64 * 1024, gt=0, description="larger request bodies get 413")
     max_event_streams: int = Field(32, gt=0, description="concurrent SSE clients")
-    sse_keepalive_s: float = Field(15.0, gt=0, description="keepalive comment interval")
     db_path: Path = Path("data/supervisor.sqlite")
     checkpoint: str | None = Field(None, description="default FTACT checkpoint for recoveries")
     policy_wait_s: float = Field(10.0, gt=0, description="wait for a policy server to be alive")
