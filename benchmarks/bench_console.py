@@ -27,7 +27,7 @@ import numpy as np
 import schemas as s
 from schemas import keys
 from services.fabric import TypedPublisher, TypedSubscriber, ZenohSettings, open_session
-from sim_robot.kinematics import ToolIK
+from services.robot_model import ToolIK
 from tests.conftest import free_port, spawn, stop
 from tests.test_console import OPERATORS, RID, Browser
 

@@ -85,7 +85,7 @@ IDENTITIES: tuple[Identity, ...] = (
         {
             "publish": (f"{R}/state/**", f"{R}/camera/**", f"{R}/status", f"{R}/sim/truth"),
             "subscribe": (f"{R}/cmd/joints",),
-            "serve": (f"{R}/control", f"{R}/sim/reset"),
+            "serve": (f"{R}/control", f"{R}/sim/reset", f"{R}/description"),
             "declare": (f"alive/sim_robot/{ROBOT}",),
             "watch": (f"alive/sim_robot/{ROBOT}",),
         },
@@ -118,6 +118,7 @@ IDENTITIES: tuple[Identity, ...] = (
                 f"teleop/{ROBOT}/vr",
                 f"handover/{ROBOT}/request",
             ),  # fmt: skip
+            "ask": (f"{R}/description",),
             "declare": (f"alive/teleop/{ROBOT}", f"alive/operator/{ROBOT}"),
             "watch": (f"alive/teleop/{ROBOT}",),
         },
@@ -131,6 +132,7 @@ IDENTITIES: tuple[Identity, ...] = (
             "publish": ("robot/*/cmd/joints", "policy/*/status"),
             "subscribe": ROBOT_STREAMS,
             "serve": ("policy/*/run",),
+            "ask": ("robot/*/description",),
             "declare": ("alive/policy_server/*",),
             "watch": ("alive/policy_server/**",),
         },
@@ -147,7 +149,7 @@ IDENTITIES: tuple[Identity, ...] = (
                 "policy/*/status",
                 "handover/*/response",
             ),  # fmt: skip
-            "ask": ("robot/*/control", "policy/*/run"),
+            "ask": ("robot/*/control", "policy/*/run", "robot/*/description"),
             "declare": ("alive/supervisor/*",),
             "watch": ("alive/**",),
         },
@@ -165,6 +167,7 @@ IDENTITIES: tuple[Identity, ...] = (
                 "policy/*/status",
                 "supervisor/*/recovery",
             ),  # fmt: skip
+            "ask": ("robot/*/description",),
             "declare": ("alive/console/*", "alive/operator/*"),
             "watch": ("alive/**",),
         },
@@ -173,7 +176,7 @@ IDENTITIES: tuple[Identity, ...] = (
     ),
     Identity(
         "reader",
-        {"subscribe": EVERY_ROBOT_KEY, "watch": ("alive/**",)},
+        {"subscribe": EVERY_ROBOT_KEY, "ask": ("robot/*/description",), "watch": ("alive/**",)},
         "dashboards: look, never touch",
     ),
 )

@@ -14,6 +14,7 @@ from schemas.codec import (
     max_bytes,
     schema_name,
 )
+from schemas.description import RobotDescription, RobotDescriptionRequest
 from schemas.messages import (
     JOINT_NAMES,
     N_JOINTS,
@@ -60,6 +61,8 @@ from schemas.scene3d import FrameTransforms, SceneUpdate
 from schemas.wire import Wire, from_wire, to_wire
 
 __all__ = [
+    "RobotDescription",
+    "RobotDescriptionRequest",
     "DEFAULT_MAX_BYTES",
     "JOINT_NAMES",
     "N_JOINTS",

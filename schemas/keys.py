@@ -6,6 +6,7 @@ import re
 from dataclasses import dataclass
 
 from schemas import messages as m
+from schemas.description import RobotDescription, RobotDescriptionRequest
 
 DEFAULT_ROBOT_ID = "ghost-01"
 _ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -40,6 +41,10 @@ def cmd_joints(rid: str) -> str:
 
 def control(rid: str) -> str:
     return f"robot/{check_id(rid)}/control"
+
+
+def description(rid: str) -> str:
+    return f"robot/{check_id(rid)}/description"
 
 
 def status(rid: str) -> str:
@@ -134,6 +139,7 @@ TOPICS: tuple[Topic, ...] = (
 # queryables: key function, request model, reply model
 QUERYABLES: dict[str, tuple[object, type[m.Message], type[m.Message]]] = {
     "control": (control, m.ControlRequest, m.ControlReply),
+    "description": (description, RobotDescriptionRequest, RobotDescription),
     "sim_reset": (sim_reset, m.SimResetRequest, m.SimResetReply),
     "policy_run": (policy_run, m.PolicyRunRequest, m.PolicyRunReply),
 }

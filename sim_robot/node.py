@@ -26,6 +26,7 @@ from schemas import (
     ControlRequest,
     JointCommand,
     JointState,
+    RobotDescriptionRequest,
     RobotMode,
     RobotStatus,
     SimResetReply,
@@ -41,6 +42,7 @@ from services.fabric import (
     declare_alive,
     open_session,
 )
+from sim_robot.description import describe
 from sim_robot.physics import SUBSTEPS, TICK_S, TIMESTEP, GhostSim
 from sim_robot.render import CameraWorker
 from sim_robot.safety import FINGERS, CommandGate, rate_limit
@@ -126,6 +128,10 @@ class RobotNode:
         self.sub_cmd = TypedSubscriber(z, keys.cmd_joints(rid), JointCommand, self._on_command)
         self.q_control = TypedQueryable(z, keys.control(rid), ControlRequest, self._on_control)
         self.q_reset = TypedQueryable(z, keys.sim_reset(rid), SimResetRequest, self._on_reset)
+        self.description = describe(rid)  # the robot's body as clients build it
+        self.q_description = TypedQueryable(
+            z, keys.description(rid), RobotDescriptionRequest, lambda _req: self.description
+        )
         self.cameras: dict[str, CameraWorker] = {}
         if settings.cameras:
             zcfg = settings.zenoh.model_dump(mode="json")
@@ -431,6 +437,7 @@ class RobotNode:
             self.sub_cmd,
             self.q_control,
             self.q_reset,
+            self.q_description,
             self.pub_joints,
             self.pub_wrench,
             self.pub_status,

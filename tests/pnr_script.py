@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim_robot.kinematics import ToolIK, down_rotation
+from services.robot_model import ToolIK, down_rotation
 from sim_robot.model.bottles import KINDS
 from sim_robot.model.world import TABLE_EDGE_X, TABLE_Z
 from sim_robot.physics import TICK_S, GhostSim

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import schemas as s
+from services.robot_model import cached_description
 
 J = [0.1 * i for i in range(s.N_JOINTS)]
 
@@ -108,6 +109,8 @@ def all_messages() -> list[s.Message]:
         ),
         s.ControlReply(ok=True, owner="policy-server-1", source=s.CommandSource.POLICY),
         s.SimResetRequest(seed=7, split="untrained", kinds=["can_330"]),
+        s.RobotDescriptionRequest(),
+        cached_description(),
         s.SimResetReply(ok=True, seed=7, scenario={"kinds": ["can_330"], "lying": 0}),
         s.PolicyRunRequest(
             action=s.PolicyAction.START, robot_id="ghost-01", checkpoint="/ckpt", lockstep=True

@@ -20,7 +20,7 @@ from websockets.sync.client import connect
 import schemas as s
 from schemas import keys
 from services.fabric import TypedSubscriber
-from sim_robot.kinematics import ToolIK
+from services.robot_model import ToolIK
 from tests.conftest import ROOT, free_port, spawn, stop
 
 RID = "ghost-01"

@@ -11,10 +11,14 @@ import schemas as s
 from schemas import keys
 from services.fabric import TypedSubscriber, query
 from services.policy_server.chunks import ActionSchedule, check_chunk
+from services.robot_model import RobotModel
 from sim_robot.model.robot import HOME
 from tests.conftest import queued, spawn, stop
 
 RID = "ghost-01"
+
+
+LIMITS = (RobotModel.cached().lower, RobotModel.cached().upper)
 
 
 def test_overlapping_chunks_blend_instead_of_jumping():
@@ -31,17 +35,17 @@ def test_overlapping_chunks_blend_instead_of_jumping():
 
 def test_invalid_chunks_are_named():
     ok = np.tile(HOME, (5, 1))
-    assert check_chunk(ok, HOME, 0.6, 0.05) is None
+    assert check_chunk(ok, HOME, 0.6, 0.05, *LIMITS) is None
     nan = ok.copy()
     nan[2, 3] = np.nan
-    assert "non-finite" in check_chunk(nan, HOME, 0.6, 0.05)
+    assert "non-finite" in check_chunk(nan, HOME, 0.6, 0.05, *LIMITS)
     far = ok.copy()
     far[:, 1] = 2.5  # arm_1 limit is 2.9: inside limits, but a jump from HOME
-    assert "jumps" in check_chunk(far, HOME, 0.6, 0.05)
+    assert "jumps" in check_chunk(far, HOME, 0.6, 0.05, *LIMITS)
     out = ok.copy()
     out[4, 0] = 0.9  # rail limit 0.5
-    assert "outside" in check_chunk(out, HOME, 0.6, 0.05)
-    assert "shape" in check_chunk(ok[:, :9], HOME, 0.6, 0.05)
+    assert "outside" in check_chunk(out, HOME, 0.6, 0.05, *LIMITS)
+    assert "shape" in check_chunk(ok[:, :9], HOME, 0.6, 0.05, *LIMITS)
 
 
 @pytest.fixture

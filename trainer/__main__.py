@@ -31,7 +31,9 @@ def train_cmd(
     log_freq: Annotated[int | None, typer.Option(help="Override the log interval.")] = None,
     save_freq: Annotated[
         int | None,
-        typer.Option(help="Checkpoint every N steps (default: the preset's); a resume may change it."),
+        typer.Option(
+            help="Checkpoint every N steps (default: the preset's); --resume may change it."
+        ),
     ] = None,
     device: Annotated[
         str | None, typer.Option(help="cuda, cpu (default: cuda if present).")

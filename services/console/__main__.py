@@ -44,7 +44,7 @@ def main(
     from services.console.hub import RobotDesk
     from services.console.settings import ConsoleSettings
     from services.fabric import declare_alive, open_session
-    from sim_robot.kinematics import ToolIK
+    from services.robot_model import RobotModel, ToolIK
 
     s = ConsoleSettings.load(
         config,
@@ -61,7 +61,10 @@ def main(
         tokens = {"operator": secrets.token_urlsafe(12)}
         print(f"no operators configured; log in as operator:{tokens['operator']}", flush=True)
     z = open_session(s.zenoh)
-    desks = {rid: RobotDesk(z, rid, s, ToolIK().tool_pose) for rid in s.robots}
+    desks = {  # each robot's tool pose from its own description (robot/{rid}/description)
+        rid: RobotDesk(z, rid, s, ToolIK(RobotModel.fetch(z, rid, timeout=60.0)).tool_pose)
+        for rid in s.robots
+    }
     token = declare_alive(z, "console", s.console_id)
     print(f"console ready on http://{s.host}:{s.port} for {', '.join(s.robots)}", flush=True)
     try:

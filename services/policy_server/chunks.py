@@ -6,8 +6,6 @@ from collections import deque
 
 import numpy as np
 
-from sim_robot.model.robot import LOWER, UPPER
-
 
 class ActionSchedule:
     """Blends overlapping chunks per tick: ACT's temporal ensembling.
@@ -40,15 +38,21 @@ class ActionSchedule:
 
 
 def check_chunk(
-    actions: np.ndarray, current: np.ndarray, max_jump: float, margin: float
+    actions: np.ndarray,
+    current: np.ndarray,
+    max_jump: float,
+    margin: float,
+    lower: np.ndarray,
+    upper: np.ndarray,
 ) -> str | None:
-    """Why a chunk must not be sent (None when it is fine)."""
+    """Why a chunk must not be sent (None when it is fine); `lower`/`upper`: the joint
+    limits from the robot's description."""
     a = np.asarray(actions, dtype=float)
-    if a.ndim != 2 or a.shape[1] != len(LOWER):
-        return f"chunk shape {a.shape}, expected (n, {len(LOWER)})"
+    if a.ndim != 2 or a.shape[1] != len(lower):
+        return f"chunk shape {a.shape}, expected (n, {len(lower)})"
     if not np.all(np.isfinite(a)):
         return "non-finite action (NaN or inf)"
-    low, high = LOWER - margin, UPPER + margin
+    low, high = lower - margin, upper + margin
     bad = np.where((a < low) | (a > high))
     if len(bad[0]):
         j = int(bad[1][0])

@@ -35,6 +35,7 @@ from services.fabric import TypedPublisher, TypedSubscriber
 from services.policy_server.checkpoint import CheckpointError, LoadedPolicy, Observation
 from services.policy_server.chunks import ActionSchedule, check_chunk
 from services.policy_server.settings import PolicyServerSettings
+from services.robot_model import RobotModel
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +72,9 @@ class RobotRunner:
         self._wake = threading.Event()
         self._pub_lock = threading.Lock()  # no put on a publisher stop() has undeclared
         self._closed = False
+        self.session = session
+        self.robot: RobotModel | None = None  # fetched by the control thread at start
+        self._described = threading.Event()
         self.pub_cmd = TypedPublisher(
             session,
             keys.cmd_joints(rid),
@@ -162,7 +166,17 @@ class RobotRunner:
             self._fail(f"inference failed: {type(err).__name__}: {err}")
             return
         self.latencies.append(seconds)
-        why = check_chunk(chunk, np.asarray(obs.joints), self.s.max_jump_rad, self.s.limit_margin)
+        lim = self.robot
+        if lim is None:  # not described yet: nothing can be checked, so nothing is sent
+            return
+        why = check_chunk(
+            chunk,
+            np.asarray(obs.joints),
+            self.s.max_jump_rad,
+            self.s.limit_margin,
+            lim.lower,
+            lim.upper,
+        )
         with self._lock:
             if why is not None:
                 self.invalid += 1
@@ -182,6 +196,9 @@ class RobotRunner:
         )
 
     def _inference_loop(self) -> None:
+        while not self._described.is_set():  # no chunk before the limits are known
+            if self._stop.wait(0.05) or self.state != PolicyState.RUNNING:
+                return
         while not self._stop.is_set():
             with self._lock:
                 tick = self._joints.tick if self._joints and self._joints.tick is not None else None
@@ -195,6 +212,12 @@ class RobotRunner:
 
     # ------------------------------------------------------------------ commands
     def _control_loop(self) -> None:
+        try:  # the joint limits chunks are checked against: the robot's own
+            self.robot = RobotModel.fetch(self.session, self.rid, self.s.description_timeout_s)
+        except Exception as err:  # noqa: BLE001 - no description: nothing may be sent
+            self._fail(f"no description from robot {self.rid}: {err}")
+            return
+        self._described.set()
         while not self._stop.is_set():
             try:
                 js = self._ticks.get(timeout=0.1)

@@ -22,6 +22,9 @@ class PolicyServerSettings(ProcessSettings):
         0.6, gt=0, description="first action this far from the robot: invalid"
     )
     limit_margin: float = Field(0.05, ge=0, description="allowed excess over joint limits")
+    description_timeout_s: float = Field(
+        30.0, gt=0, description="how long a start waits for the robot's description"
+    )
     max_invalid: int = Field(3, ge=1, description="consecutive invalid chunks before error")
     status_period_s: float = Field(0.5, gt=0)
     checkpoint_roots: list[str] = Field(

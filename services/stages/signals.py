@@ -2,37 +2,26 @@
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 
-from sim_robot.model import robot
-from sim_robot.model.world import scene_xml
+from services.robot_model import RobotModel
 
 
 class RobotKinematics:
-    """Forward kinematics of Ghost from its joint vector (the robot's own description).
+    """Forward kinematics of the robot from its joint vector, on the robot's own
+    description (the robot's model; no world in it, so a moved table changes nothing).
 
     Gives the tool position and the wrist F/T sensor's rotation, so a wrench in the
     sensor frame can be compared with the payload's weight in the world frame.
     """
 
-    def __init__(self) -> None:
-        self.model = mujoco.MjModel.from_xml_string(scene_xml([]))
-        self.data = mujoco.MjData(self.model)
-        self._tool = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, robot.TOOL_SITE)
-        self._ft = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, robot.FT_SITE)
-        self._qadr = [
-            self.model.jnt_qposadr[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, j.name)]
-            for j in robot.JOINTS
-        ]
+    def __init__(self, robot: RobotModel | None = None) -> None:
+        self.robot = robot or RobotModel.cached()
 
     def update(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tool position (3,) and F/T sensor rotation (3, 3, sensor to world) at q."""
-        self.data.qpos[self._qadr] = q
-        mujoco.mj_kinematics(self.model, self.data)
-        tool = self.data.site_xpos[self._tool].copy()
-        rot = self.data.site_xmat[self._ft].reshape(3, 3).copy()
-        return tool, rot
+        tool, _, ft = self.robot.forward(q)
+        return tool, ft
 
 
 class LowPass:

@@ -39,7 +39,8 @@ from schemas import (
     keys,
 )
 from services.fabric import QueryError, TypedSubscriber, query
-from services.stages import StageTracker, TickObservation
+from services.robot_model import RobotModel
+from services.stages import RobotKinematics, StageTracker, TickObservation
 
 if TYPE_CHECKING:
     from services.supervisor.core import Supervisor
@@ -86,6 +87,10 @@ class RecoveryRun:
         if not ckpt:
             return "failed", "no checkpoint: pass one or set the supervisor's default checkpoint"
         lockstep = sup.wait_robot_clock(rid, 3.0) == ClockMode.LOCKSTEP
+        try:  # the detectors' kinematics: the robot's own description, not the simulator's
+            self.kinematics = RobotKinematics(RobotModel.fetch(sup.z, rid, timeout=10.0))
+        except Exception as err:  # noqa: BLE001 - no body, no stage detection
+            return "failed", f"no description from robot {rid}: {err}"
         subs = self._subscribe()
         try:
             stage = Stage(self.doc.get("from_stage", "pick"))
@@ -150,7 +155,7 @@ class RecoveryRun:
 
     def _watch(self, subs, start: Stage = Stage.PICK) -> tuple:
         sup = self.sup
-        tracker = StageTracker(sup.case_of(self.doc).limits, start=start)
+        tracker = StageTracker(sup.case_of(self.doc).limits, self.kinematics, start=start)
         self.joints.drain()  # ticks from before this start are not this run's
         t0: int | None = None
         while True:

@@ -55,7 +55,7 @@ def main(
     if s.scripted:
         from services.teleop.scripted import ScriptedOperator
 
-        op = ScriptedOperator(s, bridge.z)
+        op = ScriptedOperator(s, bridge.z, bridge.robot)
         threading.Thread(target=op.standby, daemon=True).start()
 
     def stop(*_):

@@ -39,9 +39,8 @@ from services.fabric import (
     open_session,
     query,
 )
+from services.robot_model import RobotModel, ToolIK
 from services.teleop.settings import TeleopSettings
-from sim_robot.kinematics import ToolIK
-from sim_robot.model.robot import FINGER_OPEN, VMAX
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +88,6 @@ class TeleopBridge:
         self.s = settings
         self.rid = settings.robot_id
         self.client_id = settings.teleop_id()
-        self.ik = ToolIK()
         self.session_id: str | None = None
         self.session_operator = settings.operator
         self.q_cmd: np.ndarray | None = None  # last commanded joint vector
@@ -101,6 +99,9 @@ class TeleopBridge:
         self.commands_sent = 0
         self.tick_errors = 0  # ticks a failure left unanswered (the robot holds)
         z = self.z = open_session(settings.zenoh)
+        # the robot's body from the robot itself (robot/{rid}/description), as on hardware
+        self.robot = RobotModel.fetch(z, self.rid, timeout=settings.description_timeout_s)
+        self.ik = ToolIK(self.robot)
         self.pub_cmd = TypedPublisher(
             z,
             keys.cmd_joints(self.rid),
@@ -261,9 +262,10 @@ class TeleopBridge:
                 r_now, quat_to_matrix(vr.pose.orientation), self.s.max_tool_turn * dt
             )
             q_ik = self.ik.solve(q, p_goal, r_goal, iterations=15)
-            q = q + np.clip(q_ik - q, -VMAX * dt, VMAX * dt)  # joint velocity limits, rail too
+            vmax = self.robot.vmax  # joint velocity limits, rail too
+            q = q + np.clip(q_ik - q, -vmax * dt, vmax * dt)
         if vr is not None:
-            q[8:] = FINGER_OPEN * (1.0 - vr.trigger)
+            q[8:] = self.robot.finger_open * (1.0 - vr.trigger)
         self.q_cmd = q
         self.commands_sent += 1
         return JointCommand(

@@ -45,10 +45,10 @@ from schemas import (
     keys,
 )
 from services.fabric import TypedPublisher, TypedSubscriber, declare_alive, open_session
+from services.robot_model import RobotModel, ToolIK, down_rotation
 from services.teleop.bridge import matrix_to_quat
 from services.teleop.settings import TeleopSettings
 from sim_robot.judge import PLACE_TILT
-from sim_robot.kinematics import ToolIK, down_rotation
 from sim_robot.model.bottles import KINDS
 from sim_robot.model.world import TABLE_EDGE_X, TABLE_Z
 
@@ -177,12 +177,15 @@ class Style:
 
 
 class ScriptedOperator:
-    def __init__(self, settings: TeleopSettings, z=None):
+    def __init__(self, settings: TeleopSettings, z=None, robot: RobotModel | None = None):
         self.s = settings
         self.rid = settings.robot_id
         self.own_session = z is None
         self.z = z if z is not None else open_session(settings.zenoh)
-        self.ik = ToolIK()
+        # the robot's body from its description like every client; sim truth is its eyes
+        if robot is None:
+            robot = RobotModel.fetch(self.z, self.rid, timeout=settings.description_timeout_s)
+        self.ik = ToolIK(robot)
         self.pub_vr = TypedPublisher(self.z, keys.teleop_vr(self.rid), VrInput, express=True)
         self.sub_truth = TypedSubscriber(
             self.z, keys.sim_truth(self.rid), SimTruth, handler="latest"

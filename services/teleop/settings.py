@@ -17,6 +17,9 @@ class TeleopSettings(ProcessSettings):
     model_config = SettingsConfigDict(env_prefix="PNR_TELEOP_", env_nested_delimiter="__")
 
     client_id: str | None = Field(None, description="control client id (default teleop-RID)")
+    description_timeout_s: float = Field(
+        60.0, gt=0, description="how long to wait at start for the robot's description"
+    )
     operator: str = "operator"
     task: str = DEFAULT_TASK
     max_tool_speed: float = Field(0.6, gt=0, description="m/s the tool may follow the VR hand")

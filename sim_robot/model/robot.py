@@ -245,3 +245,13 @@ def sensors_xml() -> str:
 <force name="ft_force" site="{FT_SITE}"/>
 <torque name="ft_torque" site="{FT_SITE}"/>
 """
+
+
+def actuators_and_sensors_xml() -> str:
+    """The <actuator> and <sensor> sections every model of the robot carries."""
+    return f"""<actuator>
+    {actuators_xml()}
+  </actuator>
+  <sensor>
+    {sensors_xml()}
+  </sensor>"""

@@ -71,12 +71,7 @@ def scene_xml(
     {robot.robot_xml(0.0, TABLE_Z, head_jitter, gripper_cam_error)}
     {bodies}
   </worldbody>{contact_block}
-  <actuator>
-    {robot.actuators_xml()}
-  </actuator>
-  <sensor>
-    {robot.sensors_xml()}
-  </sensor>
+  {robot.actuators_and_sensors_xml()}
 </mujoco>
 """
 

@@ -1,18 +1,16 @@
-"""Differential IK for the Ghost tool frame (mink on the robot-only model).
+"""Differential IK for the tool frame (mink on the robot's own model).
 
-Used by the teleop bridge (VR controller pose -> joint targets) and by scripts and
-tests that need joint targets for a tool pose. Joint limits are respected; the
-result is one joint-space configuration, not a trajectory.
+The teleop bridge (VR controller pose -> joint targets), the scripted operator and tests
+that need joint targets for a tool pose. Joint limits are respected; the result is one
+joint-space configuration, not a trajectory.
 """
 
 from __future__ import annotations
 
 import mink
-import mujoco
 import numpy as np
 
-from sim_robot.model import robot
-from sim_robot.model.world import scene_xml
+from services.robot_model.model import RobotModel
 
 ARM = slice(0, 8)  # rail + 7 arm joints; the fingers are not IK's business
 
@@ -25,19 +23,21 @@ def down_rotation(yaw: float) -> np.ndarray:
 
 
 class ToolIK:
-    def __init__(self) -> None:
-        self.model = mujoco.MjModel.from_xml_string(scene_xml([]))
+    def __init__(self, robot: RobotModel | None = None) -> None:
+        self.robot = robot or RobotModel.cached()
+        self.model = self.robot.model
+        self.tool = self.robot.desc.tool_frame
         self.config = mink.Configuration(self.model)
         self.task = mink.FrameTask(
-            robot.TOOL_SITE, "site", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-3
+            self.tool, "site", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-3
         )
         self.posture = mink.PostureTask(self.model, cost=1e-3)
         self.limits = [mink.ConfigurationLimit(self.model)]
 
     def tool_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Tool position and rotation matrix for joint vector q (10,)."""
-        self.config.update(self._full(q))
-        t = self.config.get_transform_frame_to_world(robot.TOOL_SITE, "site")
+        """Tool position and rotation matrix for joint vector q."""
+        self.config.update(self.robot.qpos(q))
+        t = self.config.get_transform_frame_to_world(self.tool, "site")
         return t.translation(), t.rotation().as_matrix()
 
     def solve(
@@ -49,9 +49,9 @@ class ToolIK:
         dt: float = 0.05,
         tol: float = 1e-4,
     ) -> np.ndarray:
-        """Joint vector (10,) reaching the tool pose from q; fingers unchanged."""
-        self.config.update(self._full(q))
-        self.posture.set_target(self._full(robot.HOME))
+        """Joint vector reaching the tool pose from q; fingers unchanged."""
+        self.config.update(self.robot.qpos(q))
+        self.posture.set_target(self.robot.qpos(self.robot.home))
         target = mink.SE3.from_rotation_and_translation(
             mink.SO3.from_matrix(np.asarray(rotation)), np.asarray(position)
         )
@@ -64,10 +64,5 @@ class ToolIK:
             if np.linalg.norm(self.task.compute_error(self.config)) < tol:
                 break
         out = np.array(q, dtype=float).copy()
-        out[ARM] = self.config.q[ARM]
+        out[ARM] = self.config.q[self.robot.qadr[ARM]]
         return out
-
-    def _full(self, q: np.ndarray) -> np.ndarray:
-        full = self.model.qpos0.copy()
-        full[: len(q)] = q
-        return full
