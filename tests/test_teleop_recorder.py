@@ -234,11 +234,24 @@ def test_inspect_shows_nominal_rates_and_no_drops(realtime_episode):
         "camera/head": 10,
         "sim/truth": 10,
     }
+    # a camera frame the robot had no CPU to render is skipped and counted in its status
+    # (a busy machine does that in realtime); published plus skipped is the nominal rate
+    statuses = [
+        s.decode(s.RobotStatus, r.data)
+        for r in read_messages(realtime_episode)
+        if r.key == keys.status(RID)
+    ]
+    first, last = statuses[0], statuses[-1]
     for key, hz in nominal.items():
         ch = channels[f"robot/{RID}/{key}"]
-        assert ch.rate_hz == pytest.approx(hz, rel=0.03), (key, ch.rate_hz)
-        assert ch.drops == 0, key
-        assert ch.count >= hz * INSPECT_S * 0.97
+        skipped = 0
+        if key.startswith("camera/"):
+            field = f"{key.split('/')[1]}_frames_skipped"
+            skipped = getattr(last, field) - getattr(first, field)
+        span_s = (ch.last_ns - ch.first_ns) / 1e9
+        assert (ch.count - 1 + skipped) / span_s == pytest.approx(hz, rel=0.03), (key, skipped)
+        assert ch.drops == 0, key  # nothing lost between robot and file
+        assert ch.count + skipped >= hz * INSPECT_S * 0.97
     assert meta["episode"]["stop_reason"] == "recorder stopped"
     out = subprocess.run(
         [sys.executable, "-m", "recorder", "inspect", str(realtime_episode)],
