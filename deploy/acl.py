@@ -96,10 +96,11 @@ IDENTITIES: tuple[Identity, ...] = (
         "recorder",
         {
             "subscribe": tuple(k.replace("*", ROBOT, 1) for k in EVERY_ROBOT_KEY),
+            "ask": (f"{R}/description",),  # stored in every episode
             "declare": (f"alive/recorder/{ROBOT}",),
             "watch": (f"alive/recorder/{ROBOT}",),
         },
-        "reads its robot's every key; sends nothing",
+        "reads its robot's every key and its description; sends nothing",
         per_robot=True,
     ),
     Identity(

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -69,6 +70,12 @@ class EpisodeWriter:
 
     def metadata(self, name: str, values: dict[str, object]) -> None:
         self.writer.add_metadata(name, {k: _text(v) for k, v in values.items()})
+
+    def attach(self, name: str, media_type: str, data: bytes) -> None:
+        now = time.time_ns()
+        self.writer.add_attachment(
+            create_time=now, log_time=now, name=name, media_type=media_type, data=data
+        )
 
     def flush(self) -> None:
         self.writer.flush()

@@ -25,6 +25,7 @@ from recorder.mcap_io import EpisodeWriter
 from recorder.settings import RecorderSettings
 from schemas import keys
 from services.fabric import declare_alive, open_session
+from services.robot_model import fetch_description
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +57,7 @@ class KeyStats:
 
 # Stamps below this are a lockstep robot's simulation time, not Unix time (1973-03-03)
 SIM_TIME_BELOW_NS = 10**17
+DESCRIPTION_ATTACHMENT = "robot_description.json"  # the robot's RobotDescription, as answered
 
 
 @dataclass
@@ -97,6 +99,18 @@ class Recorder:
         self.subs = [self.z.declare_subscriber(p, self._on_sample) for p in key_patterns(self.rid)]
         self.token = declare_alive(self.z, "recorder", self.rid)
         self.writer_thread = threading.Thread(target=self._write_loop, daemon=True)
+        self.description: s.RobotDescription | None = None  # the robot's, once it answers
+        threading.Thread(target=self._describe, daemon=True, name="describe").start()
+
+    def _describe(self) -> None:
+        """Ask the robot for its description until it answers: every episode carries it,
+        so offline tools build the robot's body from the file, as live clients do."""
+        while self.description is None and not self.stop_event.is_set():
+            try:
+                self.description = fetch_description(self.z, self.rid, timeout=5.0)
+            except Exception as err:  # noqa: BLE001 - not up yet, or not allowed: retry
+                log.debug("no description from %s yet: %s", self.rid, err)
+                self.stop_event.wait(1.0)
 
     # ---------------------------------------------------------------- intake (Zenoh threads)
     def _on_sample(self, smp: zenoh.Sample) -> None:
@@ -171,7 +185,12 @@ class Recorder:
             meta.setdefault("bottle_kinds", self.kinds)
         if self.scene is not None:
             meta.update({f"scene_{k}": v for k, v in self.scene.model_dump().items()})
+        desc = self.description
+        if desc is not None:
+            meta["robot_description_sha256"] = desc.sha256
         try:
+            if desc is not None:
+                ep.writer.attach(DESCRIPTION_ATTACHMENT, "application/json", s.encode(desc))
             ep.writer.metadata("episode", meta)
             ep.writer.finish()
         except OSError as err:

@@ -13,6 +13,7 @@ from services.fabric.cli import (
     ListenOpt,
     ModeOpt,
     RobotIdOpt,
+    exit_within,
     setup_logging,
     zenoh_overrides,
 )
@@ -62,6 +63,7 @@ def main(
     try:
         node.run()
     finally:
+        exit_within(10.0)  # a Zenoh close can hang when the router went first
         node.close()
 
 

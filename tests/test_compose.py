@@ -210,7 +210,14 @@ def secured_stack(tmp_path, secrets_dir, checkpoint):
             )
         )
     launcher = Launcher(services, tmp_path / "logs")
-    launcher.start(ready_timeout_s=180)
+    try:
+        launcher.start(ready_timeout_s=180)
+        yield _secured(zport, port, env, secrets_dir, data)
+    finally:
+        launcher.stop()
+
+
+def _secured(zport: int, port: int, env: dict, secrets_dir: Path, data: Path):
     creds = {
         u: p
         for u, p in (ln.split(":", 1) for ln in (secrets_dir / "users.txt").read_text().split())
@@ -227,8 +234,7 @@ def secured_stack(tmp_path, secrets_dir, checkpoint):
             )
         )
 
-    yield f"http://127.0.0.1:{port}", env["PNR_API_TOKEN"], session, data
-    launcher.stop()
+    return f"http://127.0.0.1:{port}", env["PNR_API_TOKEN"], session, data
 
 
 MARK = 0.123  # joint targets no policy or operator would send

@@ -252,8 +252,12 @@ def test_an_operator_drives_the_arm_and_records_a_session(console_stack, session
     from recorder.convert import ConvertOptions, convert
 
     first = sorted(episodes.glob("*.mcap"))[0]  # a console session converts like any other
+    # On this 2-core VM the realtime robot skips camera frames while the console, bridge
+    # and recorder share the cores (counted in RobotStatus.*_frames_skipped; the head
+    # camera lost up to 460 ms at a time in 8 runs on 2026-12-16, against the converter's
+    # default 250 ms). What this test checks is the console's path into a dataset.
     report = convert([first], ConvertOptions(out=tmp_path / "ds", image_size=(48, 64),
-                                             progress=False))  # fmt: skip
+                                             max_gap_ms=1500, progress=False))  # fmt: skip
     assert len(report.converted) == 1, report.results
 
 

@@ -44,10 +44,11 @@ def _cmdline(p: psutil.Process) -> str:
 
 
 COLLECT_HANG = pytest.mark.xfail(
-    reason="seen once in CI (2026-12-16): the recorder outlived a SIGKILLed collect by 30 s "
-    "after its death signal, like the router whose Zenoh close hung. The recorder now ends "
-    "itself 10 s after its files are finished (exit_within); kept non-strict until CI "
-    "runs show the hang gone",
+    reason="failed in 1 CI run and 1 of 5 local runs (2026-12-16): the recorder outlived a "
+    "SIGKILLed collect by 30 s (its stop joined the writer, then waited on the episode "
+    "lock, before its hard exit was armed). The recorder now arms exit_within(20 s) when "
+    "the SIGTERM arrives; since then 5 of 5 runs passed (4 local under training load, 1 "
+    "CI). Non-strict until more CI runs agree",
     strict=False,
 )
 

@@ -253,6 +253,12 @@ def test_inspect_shows_nominal_rates_and_no_drops(realtime_episode):
         assert ch.drops == 0, key  # nothing lost between robot and file
         assert ch.count + skipped >= hz * INSPECT_S * 0.97
     assert meta["episode"]["stop_reason"] == "recorder stopped"
+    # the robot's description rides in the file: offline tools build its body from it
+    with open(realtime_episode, "rb") as f:
+        atts = {a.name: a for a in make_reader(f).iter_attachments()}
+    desc = s.decode(s.RobotDescription, atts["robot_description.json"].data)
+    assert desc.verified() and desc.robot_id == RID
+    assert meta["episode"]["robot_description_sha256"] == desc.sha256
     out = subprocess.run(
         [sys.executable, "-m", "recorder", "inspect", str(realtime_episode)],
         cwd=ROOT,

@@ -14,6 +14,7 @@ from services.fabric.cli import (
     ConnectOpt,
     ListenOpt,
     ModeOpt,
+    exit_within,
     setup_logging,
     zenoh_overrides,
 )
@@ -70,6 +71,7 @@ def main(
     try:
         uvicorn.run(make_app(desks, tokens), host=s.host, port=s.port, log_level="warning")
     finally:
+        exit_within(10.0)  # a Zenoh close can hang when the router went first
         for d in desks.values():
             d.close()
         token.undeclare()

@@ -13,6 +13,7 @@ from services.fabric.cli import (
     ConnectOpt,
     ListenOpt,
     ModeOpt,
+    exit_within,
     setup_logging,
     zenoh_overrides,
 )
@@ -50,6 +51,7 @@ def main(
     try:
         server.run()
     finally:
+        exit_within(10.0)  # a Zenoh close can hang when the router went first
         server.close()
 
 

@@ -14,6 +14,7 @@ from services.fabric.cli import (
     ConnectOpt,
     ListenOpt,
     ModeOpt,
+    exit_within,
     setup_logging,
     zenoh_overrides,
 )
@@ -63,6 +64,7 @@ def main(
         app = create_app(sup, token, s.api_read_token)
         uvicorn.run(app, host=s.host, port=s.port, log_level=s.log_level)
     finally:
+        exit_within(10.0)  # a Zenoh close can hang when the router went first
         sup.close()
 
 

@@ -17,6 +17,7 @@ from services.fabric.cli import (
     ListenOpt,
     ModeOpt,
     RobotIdOpt,
+    exit_within,
     setup_logging,
     zenoh_overrides,
 )
@@ -68,6 +69,7 @@ def main(
     try:
         bridge.run()
     finally:
+        exit_within(10.0)  # a Zenoh close can hang when the router went first
         if op is not None:
             op.close()
         bridge.close()
