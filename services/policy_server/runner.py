@@ -74,7 +74,6 @@ class RobotRunner:
         self._closed = False
         self.session = session
         self.robot: RobotModel | None = None  # fetched by the control thread at start
-        self._described = threading.Event()
         self.pub_cmd = TypedPublisher(
             session,
             keys.cmd_joints(rid),
@@ -196,7 +195,7 @@ class RobotRunner:
         )
 
     def _inference_loop(self) -> None:
-        while not self._described.is_set():  # no chunk before the limits are known
+        while self.robot is None:  # no chunk before the limits are known
             if self._stop.wait(0.05) or self.state != PolicyState.RUNNING:
                 return
         while not self._stop.is_set():
@@ -217,7 +216,6 @@ class RobotRunner:
         except Exception as err:  # noqa: BLE001 - no description: nothing may be sent
             self._fail(f"no description from robot {self.rid}: {err}")
             return
-        self._described.set()
         while not self._stop.is_set():
             try:
                 js = self._ticks.get(timeout=0.1)
