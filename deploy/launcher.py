@@ -47,6 +47,7 @@ class Child:
     restarts: int = 0
     failures: int = 0  # consecutive crashes, for the backoff
     restart_at: float | None = None
+    exited: bool = False  # stayed down (a launcher that does not restart)
 
 
 class Launcher:
@@ -60,8 +61,11 @@ class Launcher:
         policy: RestartPolicy | None = None,
         on_event: Callable[[str, str], None] | None = None,
         stop_timeout_s: float = 15.0,
+        restart: bool = True,
     ):
+        """`restart` False: a child that exits stays down (reported once, see exited())."""
         self.log_dir = log_dir
+        self.restart = restart
         self.policy = policy or RestartPolicy()
         self.on_event = on_event or (lambda name, text: log.info("%s: %s", name, text))
         self.stop_timeout_s = stop_timeout_s
@@ -92,6 +96,10 @@ class Launcher:
 
     def log_path(self, child: Child) -> Path:
         return self.log_dir / f"{child.service.name.replace(':', '-')}.log"
+
+    def exited(self) -> list[str]:
+        """The children that are down for good (only when not restarting)."""
+        return [c.service.name for c in self.children if c.exited]
 
     def child(self, name: str) -> Child:
         return next(c for c in self.children if c.service.name == name)
@@ -141,9 +149,14 @@ class Launcher:
                 child.restarts += 1
                 self._spawn(child)
             return
-        if proc is None or proc.poll() is None:
+        if proc is None or proc.poll() is None or child.exited:
             return
         uptime = now - child.started
+        if not self.restart:
+            child.exited = True
+            child.ready.clear()
+            self.on_event(child.service.name, f"exited with code {proc.returncode}")
+            return
         child.failures = 1 if uptime >= self.policy.stable_s else child.failures + 1
         delay = self.policy.delay(child.failures)
         child.restart_at = now + delay

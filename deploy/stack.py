@@ -1,6 +1,7 @@
 """The embedded stack: which processes run, with which flags, in which order.
 
-One list, used by the local launcher (`deploy up`, `deploy demo`) and checked
+One list, used by the local launcher (`deploy up`, `deploy demo`, and the stacks
+`recorder collect` and `trainer eval` start for themselves) and checked
 against deploy/docker-compose.yml by the tests, so the two cannot drift apart.
 Endpoints are not flags here: the launcher passes them to every child by
 environment (`PNR_<PROCESS>_ZENOH__CONNECT`), as compose does.
@@ -9,6 +10,7 @@ environment (`PNR_<PROCESS>_ZENOH__CONNECT`), as compose does.
 from __future__ import annotations
 
 import json
+import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -52,6 +54,52 @@ def robot_ids(robots: int) -> list[str]:
     return [f"ghost-{i + 1:02d}" for i in range(robots)]
 
 
+def free_port() -> int:
+    """A loopback port nobody listens on now (for a stack of one's own)."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def sim_service(
+    rid: str,
+    clock: str = "realtime",
+    scenario: int = 0,
+    cameras: bool = True,
+    split: str | None = None,
+    variation: str | None = None,
+) -> Service:
+    """One simulated robot; split and variation left out keep the robot's defaults."""
+    args = ["--robot-id", rid, "--clock", clock, "--scenario", str(scenario)]
+    if split is not None:
+        args += ["--split", split]
+    if variation is not None:
+        args += ["--variation", variation]
+    if not cameras:
+        args.append("--no-cameras")
+    return Service(f"sim_robot:{rid}", "sim_robot", tuple(args))
+
+
+def recorder_service(rid: str, out: Path) -> Service:
+    return Service(f"recorder:{rid}", "recorder", ("record", "--robot-id", rid, "--out", str(out)))
+
+
+def teleop_service(rid: str, scripted: bool = False) -> Service:
+    """The VR bridge; `scripted`: with the scripted operator on standby for handovers."""
+    if scripted:
+        args = ("--scripted", "--robot-id", rid, "--operator", "scripted")
+        return Service(f"teleop:{rid}", "services.teleop", args, ready="standby")
+    return Service(f"teleop:{rid}", "services.teleop", ("--robot-id", rid))
+
+
+def policy_service(checkpoint_roots: list[str] | None = None) -> Service:
+    """The policy server; `checkpoint_roots` narrows the folders it may load from."""
+    env = {}
+    if checkpoint_roots is not None:
+        env["PNR_POLICY_CHECKPOINT_ROOTS"] = json.dumps(checkpoint_roots)
+    return Service("policy_server", "services.policy_server", env=env)
+
+
 def embedded_stack(
     robots: int = 1,
     port: int = 8000,
@@ -69,33 +117,19 @@ def embedded_stack(
     stand-in) or people at the console (`console_port` None: no console)."""
     if handover not in ("scripted", "console"):
         raise ValueError(f"handover must be scripted or console, not {handover!r}")
-    out: list[Service] = []
-    for i, rid in enumerate(robot_ids(robots)):
-        sim = ["--robot-id", rid, "--clock", clock, "--scenario", str(scenario + i)]
-        if not cameras:
-            sim.append("--no-cameras")
-        out.append(Service(f"sim_robot:{rid}", "sim_robot", tuple(sim)))
-    for rid in robot_ids(robots):
-        rec = ("record", "--robot-id", rid, "--out", str(data / "episodes"))
-        out.append(Service(f"recorder:{rid}", "recorder", rec))
-        if handover == "scripted":
-            teleop = Service(
-                f"teleop:{rid}",
-                "services.teleop",
-                ("--scripted", "--robot-id", rid, "--operator", "scripted"),
-                ready="standby",
-            )
-        else:
-            teleop = Service(f"teleop:{rid}", "services.teleop", ("--robot-id", rid))
-        out.append(teleop)
-    out.append(Service("policy_server", "services.policy_server"))
+    rids = robot_ids(robots)
+    out = [sim_service(rid, clock, scenario + i, cameras) for i, rid in enumerate(rids)]
+    for rid in rids:
+        out.append(recorder_service(rid, data / "episodes"))
+        out.append(teleop_service(rid, scripted=handover == "scripted"))
+    out.append(policy_service())
     sup = ["--host", host, "--port", str(port), "--db", str(data / "supervisor.sqlite")]
     if checkpoint:
         sup += ["--checkpoint", checkpoint]
     out.append(Service("supervisor", "services.supervisor", tuple(sup)))
     if console_port is not None:
         con = ["--host", host, "--port", str(console_port)]
-        con += [a for rid in robot_ids(robots) for a in ("--robot-id", rid)]
+        con += [a for rid in rids for a in ("--robot-id", rid)]
         con += ["--operators-file", str(data / "operators.txt")]
         out.append(Service("console", "services.console", tuple(con)))
     return out

@@ -16,7 +16,7 @@ import numpy as np
 
 import schemas as s
 from recorder.mcap_io import read_messages, read_metadata
-from schemas import keys
+from schemas import DEFAULT_TASK, keys
 
 TICK_NS = 20_000_000
 CAMERAS = ("head", "gripper")
@@ -136,7 +136,7 @@ def load_episode(path: Path, robot_id: str | None = None) -> Episode:
         commands=owned_commands(stream("commands"), stream("status")),
         images={c: stream(c) for c in CAMERAS},
         truth=stream("truth"),
-        task=meta.get("task") or "pick the fallen bottle, press it upright, place it standing",
+        task=meta.get("task") or DEFAULT_TASK,
     )
 
 

@@ -9,9 +9,7 @@ demonstrations are kept, marked `outcome: failure` in the episode metadata.
 from __future__ import annotations
 
 import dataclasses
-import os
-import subprocess
-import sys
+import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,9 +19,19 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 import schemas as s
-from deploy import children
+from deploy.launcher import Launcher
+from deploy.stack import (
+    free_port,
+    recorder_service,
+    router_service,
+    sim_service,
+    stack_env,
+    teleop_service,
+)
 from schemas import keys
 from services.fabric import LivelinessWatcher, ZenohSettings, open_session, query
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -33,26 +41,6 @@ class EpisodeResult:
     outcome: str
     wall_s: float
     file: str | None
-
-
-def _spawn(
-    args: list[str], log_dir: Path, name: str, env: dict[str, str] | None = None
-) -> subprocess.Popen:
-    log = open(log_dir / f"{name}.log", "w")  # noqa: SIM115 - lives as long as the child
-    return children.popen(  # gets SIGTERM should this command die without stopping it
-        [sys.executable, *args],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
-    )
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def collect(
@@ -67,7 +55,8 @@ def collect(
     mistake: str | None = None,
     variation: str = "store",
 ) -> list[EpisodeResult]:
-    from services.teleop.scripted import MISTAKES, ScriptedOperator, Style
+    from services.teleop.operator_hand import MISTAKES, Style
+    from services.teleop.scripted import ScriptedOperator
     from services.teleop.settings import TeleopSettings
 
     if mistake is not None and mistake not in MISTAKES:
@@ -75,62 +64,21 @@ def collect(
     out.mkdir(parents=True, exist_ok=True)
     log_dir = out / "logs"
     log_dir.mkdir(exist_ok=True)
-    procs: list[subprocess.Popen] = []
-    endpoint = connect or f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = connect or f"tcp/127.0.0.1:{free_port()}"
     console = Console(stderr=True)
+    services = [recorder_service(robot_id, out)]
+    if connect is None:  # a stack of its own: router, robot and VR bridge too
+        sim = sim_service(robot_id, clock, seed, cameras, split=split, variation=variation)
+        services = [router_service(endpoint), sim, teleop_service(robot_id), *services]
+    launcher = Launcher(services, log_dir, env=stack_env(services, endpoint), restart=False,
+                        on_event=lambda name, text: log.debug("%s: %s", name, text))  # fmt: skip
     try:
-        if connect is None:
-            procs.append(
-                _spawn(["-m", "deploy", "router", "--listen", endpoint], log_dir, "router")
-            )
-            sim = [
-                "-m",
-                "sim_robot",
-                "--connect",
-                endpoint,
-                "--robot-id",
-                robot_id,
-                "--clock",
-                clock,
-                "--split",
-                split,
-                "--scenario",
-                str(seed),
-                "--variation",
-                variation,
-            ]
-            if not cameras:
-                sim.append("--no-cameras")
-            procs.append(_spawn(sim, log_dir, "sim_robot"))
-            procs.append(
-                _spawn(
-                    ["-m", "services.teleop", "--connect", endpoint, "--robot-id", robot_id],
-                    log_dir,
-                    "teleop",
-                )
-            )
-        procs.append(
-            _spawn(
-                [
-                    "-m",
-                    "recorder",
-                    "record",
-                    "--connect",
-                    endpoint,
-                    "--robot-id",
-                    robot_id,
-                    "--out",
-                    str(out),
-                ],
-                log_dir,
-                "recorder",
-            )
-        )
+        launcher.start(ready_timeout_s=90)
         z = open_session(ZenohSettings(connect=[endpoint]))
         watcher = LivelinessWatcher(z)
         for kind in ("sim_robot", "teleop", "recorder"):
             if not watcher.wait_for(kind, robot_id, timeout=90):
-                raise RuntimeError(f"{kind} did not come up (see {log_dir}/{kind}.log)")
+                raise RuntimeError(f"{kind} did not come up (logs in {log_dir})")
         op = ScriptedOperator(
             TeleopSettings(
                 robot_id=robot_id,
@@ -187,7 +135,7 @@ def collect(
         z.close()
         return results
     finally:
-        children.stop_all(procs)
+        launcher.stop()
 
 
 def print_summary(results: list[EpisodeResult], console: Console | None = None) -> None:

@@ -16,6 +16,10 @@ from schemas.codec import (
 )
 from schemas.description import RobotDescription, RobotDescriptionRequest
 from schemas.messages import (
+    ARM_JOINTS,
+    CONTROL_PERIOD_S,
+    DEFAULT_TASK,
+    FINGER_JOINTS,
     JOINT_NAMES,
     N_JOINTS,
     ClockMode,
@@ -64,6 +68,10 @@ __all__ = [
     "RobotDescription",
     "RobotDescriptionRequest",
     "DEFAULT_MAX_BYTES",
+    "ARM_JOINTS",
+    "CONTROL_PERIOD_S",
+    "DEFAULT_TASK",
+    "FINGER_JOINTS",
     "JOINT_NAMES",
     "N_JOINTS",
     "ClockMode",

@@ -38,6 +38,10 @@ JOINT_NAMES: tuple[str, ...] = (
     "finger_right",
 )
 N_JOINTS = len(JOINT_NAMES)
+ARM_JOINTS = slice(0, 8)  # rail + 7 arm joints: what IK moves
+FINGER_JOINTS = slice(8, 10)
+CONTROL_PERIOD_S = 0.02  # one control tick: joint states and commands at 50 Hz
+DEFAULT_TASK = "pick the fallen bottle, press it upright on the table edge, place it standing"
 
 KiB = 1024
 MiB = 1024 * KiB
@@ -158,6 +162,11 @@ class RecoveryState(StrEnum):
     FAILED = "failed"
     CANCELLED = "cancelled"
     INTERRUPTED = "interrupted"
+
+    @property
+    def terminal(self) -> bool:
+        """Over: nothing changes the record after this state."""
+        return self not in (RecoveryState.PENDING, RecoveryState.RUNNING, RecoveryState.ESCALATED)
 
 
 class RecoveryEventKind(StrEnum):

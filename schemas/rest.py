@@ -7,6 +7,7 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from schemas.keys import check_id
+from schemas.messages import RecoveryState, Stage
 
 # the one rule for robot ids: what may become a Zenoh key chunk (schemas.keys.check_id)
 RobotId = Annotated[str, Field(min_length=1, max_length=64), AfterValidator(check_id)]
@@ -30,20 +31,35 @@ class StageRecord(BaseModel):
     evidence: dict[str, Any] = Field(default_factory=dict)
 
 
+class Escalation(BaseModel):
+    stage: Stage
+    why: str
+    evidence: dict[str, Any] = Field(default_factory=dict)
+    handover_id: str
+    at_ns: int
+    operator: str | None = None  # who accepted the handover, once someone has
+
+
+class Handback(BaseModel):
+    stage: Stage  # where the policy went on from
+    operator: str
+    at_ns: int
+
+
 class Recovery(BaseModel):
     id: str
     robot_id: str
     case: str
-    state: str
+    state: RecoveryState
     checkpoint: str | None = None
     created_ns: int
     updated_ns: int
     reason: str | None = None
-    stages: dict[str, StageRecord] = Field(default_factory=dict)
-    escalation: dict[str, Any] | None = None
-    from_stage: str = "pick"
-    handbacks: list[dict[str, Any]] = Field(default_factory=list)
-    events: list[dict[str, Any]] = Field(default_factory=list)
+    stages: dict[Stage, StageRecord] = Field(default_factory=dict)
+    escalation: Escalation | None = None
+    from_stage: Stage = Stage.PICK
+    handbacks: list[Handback] = Field(default_factory=list)
+    events: list[dict[str, Any]] = Field(default_factory=list)  # RecoveryEvent, as JSON
 
 
 class RobotView(BaseModel):

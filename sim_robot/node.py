@@ -18,6 +18,7 @@ import numpy as np
 import zenoh
 
 from schemas import (
+    CONTROL_PERIOD_S,
     JOINT_NAMES,
     ClockMode,
     CommandSource,
@@ -449,3 +450,4 @@ class RobotNode:
 
 
 assert TIMESTEP * SUBSTEPS == TICK_S
+assert abs(TICK_S - CONTROL_PERIOD_S) < 1e-12  # the tick every client assumes

@@ -11,9 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas import FINGER_JOINTS
 from sim_robot.model.robot import JOINTS, LOWER, UPPER, VMAX
 
-FINGERS = slice(8, 10)
+FINGERS = FINGER_JOINTS
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import socket
@@ -22,6 +23,41 @@ os.environ.setdefault(
     "PNR_POLICY_CHECKPOINT_ROOTS",
     json.dumps([tempfile.gettempdir(), str(ROOT / "runs"), str(ROOT / "models")]),
 )
+
+
+# What makes a test end-to-end: it starts processes (a router, a service, a trainer),
+# itself, through a fixture, or through a helper of its module. `./pnr test -m "not e2e"`
+# is the inner loop; CI runs everything.
+E2E_FIXTURES = {"router", "session", "checkpoint"}
+E2E_CALLS = ("spawn(", "subprocess.", "Launcher(", "collect(", "evaluate(")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        defs = [d for ds in (info.name2fixturedefs.values() if info else ()) for d in ds]
+        fns = [getattr(item, "function", None), *(d.func for d in defs)]
+        module = getattr(item, "module", None)
+        if E2E_FIXTURES & set(getattr(item, "fixturenames", ())) or any(
+            c in _source_with_helpers(fn, module) for fn in fns for c in E2E_CALLS
+        ):
+            item.add_marker(pytest.mark.e2e)
+
+
+def _source_with_helpers(fn, module, seen: set | None = None) -> str:
+    """fn's source and that of the functions of its module it calls, transitively."""
+    seen = set() if seen is None else seen
+    if fn is None or fn in seen:
+        return ""
+    seen.add(fn)
+    try:
+        src = inspect.getsource(fn)
+    except (OSError, TypeError):
+        return ""
+    for name, helper in vars(module).items() if module is not None else ():
+        if inspect.isfunction(helper) and f"{name}(" in src:
+            src += _source_with_helpers(helper, module, seen)
+    return src
 
 
 def output_after_stop(proc: subprocess.Popen[str]) -> str:

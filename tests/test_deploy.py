@@ -59,6 +59,24 @@ def test_launcher_restarts_a_crashing_child_with_growing_delays(tmp_path):
     assert "restart 4" in (tmp_path / "crasher.log").read_text()  # one log, appended
 
 
+def test_a_launcher_that_does_not_restart_reports_the_exit_once(tmp_path):
+    """What collect and eval run their stacks with: a crash is an error, not a restart."""
+    events: list[str] = []
+    launcher = Launcher([Service("crasher", "tests.crash_child")], tmp_path,
+                        on_event=lambda _n, text: events.append(text), restart=False)  # fmt: skip
+    launcher.start(ready_timeout_s=30)
+    end = time.monotonic() + 10
+    while not launcher.exited() and time.monotonic() < end:
+        time.sleep(0.1)
+    time.sleep(1.0)  # a restart would have come by now
+    launcher.stop()
+    assert launcher.exited() == ["crasher"]
+    assert [e for e in events if e.startswith(("started", "exited"))] == [
+        events[0], "exited with code 3"
+    ], events  # fmt: skip
+    assert events[0].startswith("started")
+
+
 def test_stack_lists_every_process_once_per_robot():
     names = [s.name for s in embedded_stack(robots=2)]
     assert names.count("policy_server") == 1 and names.count("supervisor") == 1
@@ -145,3 +163,25 @@ def test_demo_from_nothing_makes_a_checkpoint_and_recovers(tmp_path):
     assert list((out / "episodes").glob("*recovery-*.mcap"))
     assert list(out.glob("*-ft.png"))
     assert (runs / "demo-tiny" / "pnr_train.json").is_file()
+
+
+def test_the_stack_env_prefixes_are_the_settings_models_own():
+    """deploy/stack.py points each child at the router by its settings' env prefix; one
+    fact, so the copy there is checked against each process's settings model."""
+    from deploy.stack import ENV_PREFIX
+    from recorder.settings import RecorderSettings
+    from services.console.settings import ConsoleSettings
+    from services.policy_server.settings import PolicyServerSettings
+    from services.supervisor.settings import SupervisorSettings
+    from services.teleop.settings import TeleopSettings
+    from sim_robot.settings import SimRobotSettings
+
+    models = {
+        "sim_robot": SimRobotSettings,
+        "services.teleop": TeleopSettings,
+        "recorder": RecorderSettings,
+        "services.policy_server": PolicyServerSettings,
+        "services.supervisor": SupervisorSettings,
+        "services.console": ConsoleSettings,
+    }
+    assert ENV_PREFIX == {mod: m.model_config["env_prefix"] for mod, m in models.items()}

@@ -144,7 +144,7 @@ def test_operator_finishes_a_half_done_task_on_handover(router, session):
         hand = op._hand_now()
         op._press_button(hand, "a")
         assert op._wait_owner(f"teleop-{RID}")
-        from services.teleop.scripted import Style
+        from services.teleop.operator_hand import Style
 
         style = Style.draw(op.rng)
         plan = op.plan(hand, style)
@@ -197,6 +197,37 @@ def test_teleop_commands_only_with_control(router, session):
         got = cmds.recv(timeout=2.0)
         assert got is not None and got[0].sender == f"teleop-{RID}"
         op.close()
+    finally:
+        for p in procs:
+            stop(p)
+
+
+def test_a_stop_pressed_right_after_a_start_comes_after_it(router, session):
+    """A (start, which claims control first) then B at once: the bridge answers presses
+    in order, so the session's STOP never overtakes its START (a closed console tab right
+    after Start did exactly this while each press had a thread of its own)."""
+    from services.fabric import TypedPublisher
+
+    procs = start(router, clock="realtime", cameras=False)
+    try:
+        events = TypedSubscriber(session, keys.teleop_session(RID), s.TeleopSession,
+                                 handler="queue")  # fmt: skip
+        pub = TypedPublisher(session, keys.teleop_vr(RID), s.VrInput, drop_when_congested=False)
+        time.sleep(1.0)  # both declarations have reached the bridge through the router
+        pose = {"position": [0.4, 0.0, 0.4], "orientation": [1.0, 0.0, 0.0, 0.0]}
+        for _ in range(3):
+            for button in ("a", "b"):
+                for pressed in (True, False):
+                    pub.put(s.VrInput(pose=pose, buttons=s.VrButtons(**{button: pressed}),
+                                      operator="tester"))  # fmt: skip
+            got = [events.recv(timeout=10.0) for _ in range(2)]
+            assert all(g is not None for g in got), got
+            (first, _), (second, _) = got
+            assert (first.event, second.event) == (s.TeleopEvent.START, s.TeleopEvent.STOP)
+            assert first.session_id == second.session_id
+            assert second.outcome == s.Outcome.FAILURE
+        pub.close()
+        events.close()
     finally:
         for p in procs:
             stop(p)

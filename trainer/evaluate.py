@@ -19,9 +19,7 @@ lead-in the operator itself did not finish is kept, marked, and left out of the 
 
 from __future__ import annotations
 
-import json
 import logging
-import subprocess
 import threading
 import time
 from collections.abc import Callable
@@ -30,18 +28,18 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy import children
-from recorder.collect import _free_port, _spawn
+from deploy.launcher import Launcher
+from deploy.stack import (
+    free_port,
+    policy_service,
+    router_service,
+    sim_service,
+    stack_env,
+    teleop_service,
+)
 from schemas import (
-    CommandSource,
-    ControlAction,
-    ControlReply,
-    ControlRequest,
     JointCommand,
     JointState,
-    PolicyAction,
-    PolicyRunReply,
-    PolicyRunRequest,
     PolicyState,
     PolicyStatus,
     SimResetReply,
@@ -52,6 +50,7 @@ from schemas import (
     keys,
 )
 from services.fabric import LivelinessWatcher, TypedSubscriber, ZenohSettings, open_session, query
+from services.policy_drive import PolicyDrive
 from services.stages import StageTracker, TickObservation
 from sim_robot.judge import StageJudge
 from trainer.report import training_record
@@ -147,61 +146,43 @@ def run_trial(
         TypedSubscriber(z, keys.cmd_joints(rid), JointCommand, keep("cmd")),
         TypedSubscriber(z, keys.policy_status(rid), PolicyStatus, keep("policy")),
     ]
-    policy_id = keys.policy_client_id(rid)
     judge, tracker = StageJudge(start=from_stage), StageTracker(start=from_stage)
     t0 = None
     wall = time.monotonic()
     wall_limit = max(120.0, 10 * max_sim_s)
     policy_error = None
+    # from a lead-in, the operator hands over as in a handback (preempting its bridge)
+    drive = PolicyDrive(z, rid, checkpoint, lockstep=True, preempt=from_stage != Stage.PICK,
+                        stop_timeout_s=5.0)  # fmt: skip
     try:
-        claim = ControlRequest(  # from a lead-in, the operator hands over as in a handback
-            action=ControlAction.PREEMPT if from_stage != Stage.PICK else ControlAction.CLAIM,
-            client_id=policy_id,
-            source=CommandSource.POLICY,
-        )
-        assert query(z, keys.control(rid), claim, ControlReply, timeout=5.0).ok
-        start = PolicyRunRequest(
-            action=PolicyAction.START, robot_id=rid, checkpoint=checkpoint, lockstep=True
-        )
-        rep = query(z, keys.policy_run(rid), start, PolicyRunReply, timeout=120.0)
-        if not rep.ok:
-            raise RuntimeError(f"policy refused to start: {rep.reason}")
-        latest.pop("policy", None)  # statuses from before this start are not this run's
-        sim_t = 0.0
-        while sim_t < max_sim_s and not (cancel and cancel.is_set()):
-            got = joints.recv(timeout=2.0)
-            if got is None:
-                raise RuntimeError("the robot stopped publishing joint states")
-            js = got[0]
-            t0 = js.stamp_ns if t0 is None else t0
-            sim_t = (js.stamp_ns - t0) / 1e9
-            w, cmd = latest.get("wrench"), latest.get("cmd")
-            if w is not None and not tracker.done:
-                tracker.update(TickObservation.from_messages(sim_t, js, w, cmd))
-            while (tr := truth.recv(timeout=0)) is not None:
-                judge.update(tr[0])
-            if judge.result.failure or judge.result.success:
-                break
-            status = latest.get("policy")
-            if status is not None and status.state == PolicyState.ERROR:
-                policy_error = status.error or "policy error"
-                break
-            if time.monotonic() - wall > wall_limit:
-                raise RuntimeError(f"trial {seed} on {rid} passed {wall_limit:.0f} s of wall time")
+        with drive:  # claimed and started; stopped and released however the trial ends
+            latest.pop("policy", None)  # statuses from before this start are not this run's
+            sim_t = 0.0
+            while sim_t < max_sim_s and not (cancel and cancel.is_set()):
+                got = joints.recv(timeout=2.0)
+                if got is None:
+                    raise RuntimeError("the robot stopped publishing joint states")
+                js = got[0]
+                t0 = js.stamp_ns if t0 is None else t0
+                sim_t = (js.stamp_ns - t0) / 1e9
+                w, cmd = latest.get("wrench"), latest.get("cmd")
+                if w is not None and not tracker.done:
+                    tracker.update(TickObservation.from_messages(sim_t, js, w, cmd))
+                while (tr := truth.recv(timeout=0)) is not None:
+                    judge.update(tr[0])
+                if judge.result.failure or judge.result.success:
+                    break
+                status = latest.get("policy")
+                if status is not None and status.state == PolicyState.ERROR:
+                    policy_error = status.error or "policy error"
+                    break
+                if time.monotonic() - wall > wall_limit:
+                    raise RuntimeError(
+                        f"trial {seed} on {rid} passed {wall_limit:.0f} s of wall time"
+                    )
     finally:
-        stop = PolicyRunRequest(action=PolicyAction.STOP, robot_id=rid)
-        try:
-            query(z, keys.policy_run(rid), stop, PolicyRunReply, timeout=5.0)
-            query(
-                z,
-                keys.control(rid),
-                ControlRequest(action=ControlAction.RELEASE, client_id=policy_id),
-                ControlReply,
-                timeout=5.0,
-            )
-        finally:
-            for s in subs:
-                s.close()
+        for s in subs:
+            s.close()
     result = judge.result
     failure = result.failure or (f"policy stopped: {policy_error}" if policy_error else None)
     return {
@@ -360,58 +341,25 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
         raise ValueError("workers must be >= 1")
     if req.connect is not None and req.workers != 1:
         raise ValueError("workers > 1 needs its own stack (no --connect)")
-    procs: list[subprocess.Popen] = []
     log_dir = req.log_dir or Path("runs/eval_logs")
     log_dir.mkdir(parents=True, exist_ok=True)
-    endpoint = req.connect or f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = req.connect or f"tcp/127.0.0.1:{free_port()}"
     rids = req.robot_ids()
     ckpt_dir = Path(req.checkpoint).resolve()
+    services = []
+    if req.connect is None:  # a stack of its own; its server serves only this checkpoint
+        services.append(router_service(endpoint))
+        for rid in rids:
+            services.append(sim_service(rid, "lockstep", req.seed, split=req.split,
+                                        variation=req.variation))  # fmt: skip
+            if req.from_stage:  # the lead-in's VR path: a teleop bridge per robot
+                services.append(teleop_service(rid))
+        services.append(policy_service([str(ckpt_dir)]))
+    launcher = Launcher(services, log_dir, env=stack_env(services, endpoint), restart=False,
+                        on_event=lambda name, text: log.debug("%s: %s", name, text))  # fmt: skip
     z = None
     try:
-        if req.connect is None:
-            procs.append(
-                _spawn(["-m", "deploy", "router", "--listen", endpoint], log_dir, "router")
-            )
-            for rid in rids:
-                procs.append(
-                    _spawn(
-                        [
-                            "-m",
-                            "sim_robot",
-                            "--connect",
-                            endpoint,
-                            "--robot-id",
-                            rid,
-                            "--clock",
-                            "lockstep",
-                            "--split",
-                            req.split,
-                            "--scenario",
-                            str(req.seed),
-                            "--variation",
-                            req.variation,
-                        ],
-                        log_dir,
-                        "sim_robot" if len(rids) == 1 else f"sim_robot-{rid}",
-                    )
-                )
-                if req.from_stage:  # the lead-in's VR path: a teleop bridge per robot
-                    procs.append(
-                        _spawn(
-                            ["-m", "services.teleop", "--connect", endpoint, "--robot-id", rid],
-                            log_dir,
-                            "teleop" if len(rids) == 1 else f"teleop-{rid}",
-                        )
-                    )
-            procs.append(
-                _spawn(
-                    ["-m", "services.policy_server", "--connect", endpoint],
-                    log_dir,
-                    "policy_server",
-                    # this stack's server serves the checkpoint under evaluation
-                    {"PNR_POLICY_CHECKPOINT_ROOTS": json.dumps([str(ckpt_dir)])},
-                )
-            )
+        launcher.start(ready_timeout_s=120)
         z = open_session(ZenohSettings(connect=[endpoint]))
         watcher = LivelinessWatcher(z)
         expected = [("sim_robot", rid) for rid in rids] + [("policy_server", "policy-server")]
@@ -429,7 +377,7 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
     finally:
         if z is not None:  # its callback threads would keep the interpreter from exiting
             z.close()
-        children.stop_all(procs)
+        launcher.stop()
     return {
         "checkpoint": str(Path(req.checkpoint).resolve()),
         "training": training_record(str(Path(req.checkpoint).resolve())),

@@ -23,7 +23,6 @@ import json
 import os
 import secrets
 import shutil
-import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -60,12 +59,6 @@ class FlywheelRequest:
 
 class FlywheelError(Exception):
     pass
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def _jsonl(path: Path) -> list[dict]:
@@ -139,7 +132,7 @@ def run_recoveries(
     import schemas as s
     from deploy.demo import wait_http, wait_robot
     from deploy.launcher import Launcher
-    from deploy.stack import embedded_stack, router_service, stack_env
+    from deploy.stack import embedded_stack, free_port, router_service, stack_env
     from services.fabric import ZenohSettings, open_session, query
 
     folder = req.out / f"round_{round_}"
@@ -150,7 +143,7 @@ def run_recoveries(
     if not todo:
         return [done[sd] for sd in seeds]
     folder.mkdir(parents=True, exist_ok=True)
-    port, router_port = _free_port(), _free_port()
+    port, router_port = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{router_port}"
     services = [
         router_service(endpoint),

@@ -133,6 +133,10 @@ class RobotDesk:
         self._op_token = None
         self._wrench_next = 0.0
         self.pub_vr = TypedPublisher(z, keys.teleop_vr(rid), VrInput, express=True)
+        # a button press is an event, not a sample: never dropped under congestion
+        self.pub_buttons = TypedPublisher(
+            z, keys.teleop_vr(rid), VrInput, drop_when_congested=False
+        )
         self.pub_handover = TypedPublisher(
             z, keys.handover_response(rid), HandoverResponse, drop_when_congested=False
         )
@@ -323,7 +327,9 @@ class RobotDesk:
         """A button press as the bridge sees one: a rising edge, then released."""
         pose = self._tool_pose()
         for pressed in (True, False):
-            self._put(pose, VrButtons(**{button: pressed}), 0.0, 0.0, op)
+            self.pub_buttons.put(VrInput(pose=pose, buttons=VrButtons(**{button: pressed}),
+                                         trigger=0.0, grip=0.0, operator=op))  # fmt: skip
+            self.vr_sent += 1
 
     # ------------------------------------------------------------ teleop input
     def vr(self, v: Viewer, doc: dict) -> None:
@@ -377,5 +383,6 @@ class RobotDesk:
         for sub in (*self.subs, *self.camera_subs, self.sub_joints):
             sub.close()
         self.pub_vr.close()
+        self.pub_buttons.close()
         self.pub_handover.close()
         self._drop_operator_token(0.0)

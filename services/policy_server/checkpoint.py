@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas import DEFAULT_TASK
 from services.observation import decode_image, state_vector
 
 
@@ -127,7 +128,7 @@ class LoadedPolicy:
             if key.startswith("observation.images.")
         }
         self.chunk_size = self.policy.config.chunk_size
-        self.task = "pick the fallen bottle, press it upright on the table edge, place it standing"
+        self.task = DEFAULT_TASK  # what the dataset was recorded with (ACT ignores it)
         self._decoded: dict[str, tuple[bytes, np.ndarray]] = {}
 
     def batch(self, obs: Observation) -> dict:

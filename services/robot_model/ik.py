@@ -10,9 +10,10 @@ from __future__ import annotations
 import mink
 import numpy as np
 
+from schemas import ARM_JOINTS
 from services.robot_model.model import RobotModel
 
-ARM = slice(0, 8)  # rail + 7 arm joints; the fingers are not IK's business
+ARM = ARM_JOINTS  # the fingers are not IK's business
 
 
 def down_rotation(yaw: float) -> np.ndarray:

@@ -18,15 +18,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from schemas import ARM_JOINTS as ARM
+from schemas import CONTROL_PERIOD_S as TICK_S
+from schemas import FINGER_JOINTS as FINGERS
 from schemas import Stage
 from services.stages.signals import Hold, LowPass, RobotKinematics
 
-TICK_S = 0.02
 STAGES = (Stage.PICK, Stage.PRESS, Stage.PLACE)
 STAGE_INDEX = {Stage.PICK: 0, Stage.PRESS: 1, Stage.PLACE: 2}
 DONE_INDEX = 3  # frame label after Place is confirmed
-FINGERS = slice(8, 10)
-ARM = slice(0, 8)
 
 
 @dataclass(frozen=True)

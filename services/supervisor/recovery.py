@@ -20,25 +20,20 @@ from typing import TYPE_CHECKING
 
 from schemas import (
     ClockMode,
-    CommandSource,
-    ControlAction,
-    ControlReply,
-    ControlRequest,
     HandoverRequest,
     HandoverResponse,
     HandoverStatus,
     JointCommand,
     JointState,
     Outcome,
-    PolicyAction,
-    PolicyRunReply,
-    PolicyRunRequest,
     PolicyState,
+    RecoveryState,
     Stage,
     Wrench,
     keys,
 )
-from services.fabric import QueryError, TypedSubscriber, query
+from services.fabric import TypedSubscriber
+from services.policy_drive import DriveRefused, PolicyDrive
 from services.robot_model import RobotModel
 from services.stages import RobotKinematics, StageTracker, TickObservation
 
@@ -47,7 +42,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-TERMINAL = ("succeeded", "resolved_by_operator", "failed", "cancelled", "interrupted")
+TERMINAL = tuple(s.value for s in RecoveryState if s.terminal)
 HANDBACK = "handback"  # what _escalate returns when the operator hands the task back
 
 
@@ -56,10 +51,9 @@ class RecoveryRun:
         self.sup = sup
         self.doc = doc
         self.rid = doc["robot_id"]
-        self.policy_id = keys.policy_client_id(self.rid)
         self.cancelled = threading.Event()
         self._latest: dict[str, object] = {}
-        self._started_ns = 0
+        self.drive: PolicyDrive | None = None  # the policy's hold on the robot, once checked
         self.thread = threading.Thread(target=self._run, daemon=True, name=f"rec-{doc['id']}")
 
     def start(self) -> None:
@@ -71,8 +65,9 @@ class RecoveryRun:
             outcome = self._recover()
         except Exception as err:  # noqa: BLE001 - never leave a recovery hanging
             log.exception("recovery %s crashed", self.doc["id"])
-            self._stop_policy()
-            self._release()
+            if self.drive is not None:
+                self.drive.stop_policy()
+                self.drive.release()
             outcome = ("failed", f"supervisor error: {type(err).__name__}: {err}")
         state, reason = outcome
         self.sup.finish(self.doc, state, reason)
@@ -87,6 +82,9 @@ class RecoveryRun:
         if not ckpt:
             return "failed", "no checkpoint: pass one or set the supervisor's default checkpoint"
         lockstep = sup.wait_robot_clock(rid, 3.0) == ClockMode.LOCKSTEP
+        self.drive = PolicyDrive(
+            sup.z, rid, ckpt, lockstep=lockstep, start_timeout_s=sup.s.start_timeout_s
+        )
         try:  # the detectors' kinematics: the robot's own description, not the simulator's
             self.kinematics = RobotKinematics(RobotModel.fetch(sup.z, rid, timeout=10.0))
         except Exception as err:  # noqa: BLE001 - no body, no stage detection
@@ -98,10 +96,11 @@ class RecoveryRun:
             # a handback) takes it from the operator's bridge
             preempt = stage != Stage.PICK
             while True:
-                refused = self._start_policy(ckpt, lockstep, preempt)
+                try:
+                    self.drive.start(preempt)
+                except DriveRefused as err:
+                    return "failed", str(err)
                 preempt = True
-                if refused is not None:
-                    return "failed", refused
                 sup.set_state(self.doc, "running")
                 outcome = self._watch(subs, stage)
                 if outcome[0] != HANDBACK:
@@ -110,33 +109,6 @@ class RecoveryRun:
         finally:
             for s in subs:
                 s.close()
-
-    def _start_policy(self, ckpt: str, lockstep: bool, preempt: bool) -> str | None:
-        """Claim control for the policy and start it; the reason it could not, or None."""
-        sup, rid = self.sup, self.rid
-        claim = ControlRequest(
-            action=ControlAction.PREEMPT if preempt else ControlAction.CLAIM,
-            client_id=self.policy_id,
-            source=CommandSource.POLICY,
-        )
-        reply = query(sup.z, keys.control(rid), claim, ControlReply, timeout=5.0)
-        if not reply.ok:
-            return f"control claim refused: {reply.reason}"
-        start = PolicyRunRequest(
-            action=PolicyAction.START, robot_id=rid, checkpoint=ckpt, lockstep=lockstep
-        )
-        try:
-            rep = query(
-                sup.z, keys.policy_run(rid), start, PolicyRunReply, timeout=sup.s.start_timeout_s
-            )
-        except QueryError as err:
-            self._release()
-            return f"policy start failed: {err}"
-        if not rep.ok:
-            self._release()
-            return f"policy refused to start: {rep.reason}"
-        self._started_ns = time.time_ns()
-        return None
 
     def _subscribe(self) -> list:
         def keep(name):
@@ -160,17 +132,17 @@ class RecoveryRun:
         t0: int | None = None
         while True:
             if self.cancelled.is_set():
-                self._stop_policy()
-                self._release()
+                self.drive.stop_policy()
+                self.drive.release()
                 return "cancelled", "cancelled by request"
             if not sup.robot_alive(self.rid):
-                self._stop_policy()
+                self.drive.stop_policy()
                 return "failed", "robot went offline during the recovery"
             stage = tracker.stage or Stage.PICK
             if not sup.policy_server_alive():
                 return self._escalate(stage, "policy server went offline", {})
             ps = sup.policy_status(self.rid)
-            if ps is not None and ps.stamp_ns >= self._started_ns:  # not an earlier run's
+            if ps is not None and ps.stamp_ns >= self.drive.started_ns:  # not an earlier run's
                 if ps.state == PolicyState.ERROR or ps.invalid_outputs > 0:  # a fresh runner
                     return self._escalate(
                         stage,
@@ -193,8 +165,8 @@ class RecoveryRun:
                     return self._escalate(ev.stage, ev.reason, ev.evidence, ev.t)
                 sup.stage_event(self.doc, ev)
             if tracker.done:
-                self._stop_policy()
-                self._release()
+                self.drive.stop_policy()
+                self.drive.release()
                 return "succeeded", "all stages confirmed"
 
     # ------------------------------------------------------------------ escalation
@@ -202,9 +174,9 @@ class RecoveryRun:
         """Hand over to an operator; (final state, reason), or (HANDBACK, stage)."""
         sup = self.sup
         if sup.policy_server_alive():
-            self._stop_policy()
-        self._release()
-        self._hand_to_teleop()  # the robot holds position until the operator commands
+            self.drive.stop_policy()
+        self.drive.release()
+        self.drive.hand_to_teleop()  # the robot holds position until the operator commands
         hid = f"h-{uuid.uuid4().hex[:10]}"
         responses = TypedSubscriber(
             sup.z, keys.handover_response(self.rid), HandoverResponse, handler="queue"
@@ -268,34 +240,4 @@ class RecoveryRun:
             if sup.robot_alive(self.rid):
                 # Handed over, so taken back: the robot holds with no owner, and a teleop
                 # bridge that never claims (compose) stops streaming to it.
-                self._release(keys.teleop_client_id(self.rid))
-
-    def _stop_policy(self) -> None:
-        req = PolicyRunRequest(action=PolicyAction.STOP, robot_id=self.rid)
-        try:
-            query(self.sup.z, keys.policy_run(self.rid), req, PolicyRunReply, timeout=1.0)
-        except QueryError:
-            pass  # the server is gone: it is not commanding either
-
-    def _hand_to_teleop(self) -> None:
-        """Control to the teleop bridge, so operators never need to claim it themselves."""
-        req = ControlRequest(
-            action=ControlAction.PREEMPT,  # from the policy
-            client_id=keys.teleop_client_id(self.rid),
-            source=CommandSource.TELEOP,
-        )
-        try:
-            reply = query(self.sup.z, keys.control(self.rid), req, ControlReply, timeout=2.0)
-            if not reply.ok:
-                log.warning("control to teleop on %s refused: %s", self.rid, reply.reason)
-        except QueryError:
-            log.warning("could not give %s to teleop (robot gone?)", self.rid)
-
-    def _release(self, client_id: str | None = None) -> None:
-        """Release the robot if client_id (the policy by default) still owns it."""
-        client_id = client_id or self.policy_id
-        req = ControlRequest(action=ControlAction.RELEASE, client_id=client_id)
-        try:
-            query(self.sup.z, keys.control(self.rid), req, ControlReply, timeout=2.0)
-        except QueryError:
-            log.warning("could not release %s on %s", client_id, self.rid)
+                self.drive.release(keys.teleop_client_id(self.rid))

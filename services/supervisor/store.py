@@ -12,7 +12,9 @@ import threading
 import time
 from pathlib import Path
 
-ACTIVE = ("pending", "running", "escalated")
+from schemas import RecoveryState
+
+ACTIVE = tuple(s.value for s in RecoveryState if not s.terminal)
 
 
 class RecoveryStore:
@@ -32,7 +34,7 @@ class RecoveryStore:
         out = []
         for doc in self.active():  # all of them, however many records came after
             if doc["state"] in ACTIVE:
-                doc["state"] = "interrupted"
+                doc["state"] = RecoveryState.INTERRUPTED.value
                 doc["reason"] = "supervisor restarted during the recovery; the robot holds"
                 doc["updated_ns"] = time.time_ns()
                 self.save(doc)

@@ -10,6 +10,7 @@ as a failure, menu marks a moment. Sessions are announced as TeleopSession event
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 import time
 import uuid
@@ -18,6 +19,7 @@ import numpy as np
 import zenoh
 
 from schemas import (
+    CONTROL_PERIOD_S,
     CommandSource,
     ControlAction,
     ControlReply,
@@ -95,9 +97,11 @@ class TeleopBridge:
         self._vr: VrInput | None = None
         self._vr_cond = threading.Condition()
         self._buttons = {"a": False, "b": False, "menu": False}
+        self._presses: queue.Queue[str] = queue.Queue()  # rising edges, for _button_loop
         self._owner: str | None = None
         self.commands_sent = 0
         self.tick_errors = 0  # ticks a failure left unanswered (the robot holds)
+        self.status: RobotStatus | None = None
         z = self.z = open_session(settings.zenoh)
         # the robot's body from the robot itself (robot/{rid}/description), as on hardware
         self.robot = RobotModel.fetch(z, self.rid, timeout=settings.description_timeout_s)
@@ -116,7 +120,7 @@ class TeleopBridge:
         self.sub_vr = TypedSubscriber(z, keys.teleop_vr(self.rid), VrInput, self._on_vr)
         self.sub_joints = TypedSubscriber(z, keys.joints(self.rid), JointState, handler="latest")
         self.token = declare_alive(z, "teleop", self.rid)
-        self.status: RobotStatus | None = None
+        threading.Thread(target=self._button_loop, daemon=True, name="buttons").start()
 
     # ---------------------------------------------------------------- inputs
     def _on_status(self, st: RobotStatus, _k: str) -> None:
@@ -133,7 +137,20 @@ class TeleopBridge:
         if vr.operator:
             self.session_operator = vr.operator
         for name in rising:
-            threading.Thread(target=self._button, args=(name,), daemon=True).start()
+            self._presses.put(name)
+
+    def _button_loop(self) -> None:
+        """Presses in the order they came, off the Zenoh thread (they wait on queries):
+        a stop pressed while its session's start still claims control comes after it."""
+        while not self.stop_event.is_set():
+            try:
+                name = self._presses.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            try:
+                self._button(name)
+            except Exception:  # noqa: BLE001 - one press must not end the bridge
+                log.exception("button %s failed", name)
 
     def _button(self, name: str) -> None:
         if name == "a":
@@ -251,7 +268,7 @@ class TeleopBridge:
         vr = self._vr_for(js)
         q = q_cmd.copy()
         if vr is not None and vr.buttons.engage:
-            dt = 0.02
+            dt = CONTROL_PERIOD_S
             p_now, r_now = self.ik.tool_pose(q)
             p_goal = np.array(vr.pose.position)
             step = p_goal - p_now

@@ -7,10 +7,8 @@ from typing import Literal
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
-from schemas import keys
+from schemas import DEFAULT_TASK, keys
 from services.fabric.settings import ProcessSettings
-
-DEFAULT_TASK = "pick the fallen bottle, press it upright on the table edge, place it standing"
 
 
 class TeleopSettings(ProcessSettings):

@@ -1,7 +1,9 @@
 """The bottle catalog: 12+ kinds of bottles and cans, and their MJCF bodies.
 
 Friction and mass vary across kinds on purpose: the press and the placement depend
-on them in ways a camera cannot see (NOTES), which is what makes force/torque useful.
+on them in ways a camera cannot see (measured in ../shared/NOTES.md, outside this
+repository: "Press-to-reorient is physically feasible"), which is what makes force/torque
+useful.
 """
 
 from __future__ import annotations

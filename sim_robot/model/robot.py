@@ -197,7 +197,8 @@ def gripper_xml(cam_error=(0.0,) * 6) -> str:
     """Gripper below the F/T sensor; fingers close along the gripper's y axis.
 
     Finger pads are spheres so a held bottle can pivot about the closing axis when
-    pressed against the table edge (NOTES: the measured press-to-reorient recipe).
+    pressed against the table edge (the measured recipe: ../shared/NOTES.md outside this
+    repository, "Press-to-reorient is physically feasible in MuJoCo").
     """
     return f"""
 <body name="{GRIPPER_BODY}" pos="0 0 0.075">
