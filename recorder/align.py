@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 import schemas as s
-from recorder.mcap_io import read_messages, read_metadata
+from recorder.mcap_io import DESCRIPTION_ATTACHMENT, read_attachment, read_messages, read_metadata
 from schemas import DEFAULT_TASK, keys
 
 TICK_NS = 20_000_000
@@ -53,6 +53,26 @@ class Episode:
     images: dict[str, Stream]  # camera -> CompressedImage
     truth: Stream  # SimTruth (may be empty: real robots have none)
     task: str
+    description: s.RobotDescription | None = None  # the robot's, as recorded with it
+
+
+def recorded_description(path: Path) -> s.RobotDescription | None:
+    """The robot description the recorder attached to the file; None for files from
+    before it did (their tools use the cached copy). One whose hash does not match is an
+    error, as it is when a robot sends it."""
+    try:
+        data = read_attachment(path, DESCRIPTION_ATTACHMENT)
+    except Exception as err:  # noqa: BLE001 - a damaged summary section
+        raise EpisodeError(f"unreadable attachments ({type(err).__name__}: {err})") from None
+    if data is None:
+        return None
+    try:
+        desc = s.decode(s.RobotDescription, data)
+    except s.DecodeError as err:
+        raise EpisodeError(f"its robot description does not decode: {err}") from None
+    if not desc.verified():
+        raise EpisodeError("its robot description's sha256 does not match its content")
+    return desc
 
 
 @dataclass
@@ -137,6 +157,7 @@ def load_episode(path: Path, robot_id: str | None = None) -> Episode:
         images={c: stream(c) for c in CAMERAS},
         truth=stream("truth"),
         task=meta.get("task") or DEFAULT_TASK,
+        description=recorded_description(path),
     )
 
 

@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from recorder.align import Aligned, Episode
-from services.stages import StageTracker, TickObservation
+from services.robot_model import RobotModel
+from services.stages import RobotKinematics, StageTracker, TickObservation
 from services.stages.detectors import STAGES
 from sim_robot.judge import StageJudge
 
@@ -60,7 +61,10 @@ def label_episode(
     ep: Episode, al: Aligned, obs: list[TickObservation] | None = None
 ) -> EpisodeLabels:
     obs = obs if obs is not None else observations(ep, al)
-    tracker = StageTracker()
+    # the detectors' kinematics from the robot the episode was recorded on, as the
+    # supervisor builds them from the robot it asks; older files: the cached copy
+    kin = RobotKinematics(RobotModel(ep.description)) if ep.description else None
+    tracker = StageTracker(kinematics=kin)
     for o in obs:
         tracker.update(o)
     t_frames = (al.ticks - al.ticks[0]) / 1e9

@@ -121,6 +121,18 @@ def read_messages(path: Path) -> Iterator[Record]:
             )
 
 
+DESCRIPTION_ATTACHMENT = "robot_description.json"  # the robot's RobotDescription, as answered
+
+
+def read_attachment(path: Path, name: str) -> bytes | None:
+    """The data of the file's attachment called `name`, or None without one."""
+    with open(path, "rb") as f:
+        for att in make_reader(f).iter_attachments():
+            if att.name == name:
+                return att.data
+    return None
+
+
 def read_metadata(path: Path) -> dict[str, dict[str, str]]:
     with open(path, "rb") as f:
         return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}

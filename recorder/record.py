@@ -21,7 +21,7 @@ from pathlib import Path
 import zenoh
 
 import schemas as s
-from recorder.mcap_io import EpisodeWriter
+from recorder.mcap_io import DESCRIPTION_ATTACHMENT, EpisodeWriter
 from recorder.settings import RecorderSettings
 from schemas import keys
 from services.fabric import declare_alive, open_session
@@ -57,7 +57,6 @@ class KeyStats:
 
 # Stamps below this are a lockstep robot's simulation time, not Unix time (1973-03-03)
 SIM_TIME_BELOW_NS = 10**17
-DESCRIPTION_ATTACHMENT = "robot_description.json"  # the robot's RobotDescription, as answered
 
 
 @dataclass

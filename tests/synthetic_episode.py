@@ -62,6 +62,7 @@ def write_episode(
     late_wrench_ms: float | None = None,  # one extra wrench sample this long after tick 10
     seed: int = 0,
     outcome: str = "success",
+    description: bytes | None = None,  # attached as the recorder attaches the robot's
 ) -> Path:
     """Write an episode the way the recorder does (JSON messages, metadata)."""
     w = EpisodeWriter(path)
@@ -124,6 +125,8 @@ def write_episode(
     for st, key, model, data in sorted(msgs, key=lambda m: m[0]):
         w.add(key, model, data, st, st)
     w.metadata("episode", {"robot_id": RID, "outcome": outcome, "operator": "synthetic"})
+    if description is not None:
+        w.attach("robot_description.json", "application/json", description)
     w.finish()
     return path
 

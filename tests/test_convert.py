@@ -182,3 +182,27 @@ def test_episode_sources_are_recorded_relative_to_the_repository(tmp_path):
     outside = tmp_path / "ep.mcap"
     assert source_path(outside) == str(outside.resolve())  # elsewhere: absolute
     assert source_file(str(outside.resolve())) == outside.resolve()
+
+
+def test_the_labels_use_the_robot_description_recorded_with_the_episode(tmp_path, monkeypatch):
+    """The converter builds the detectors' kinematics from the description the recorder
+    attached (the robot the episode was recorded on), the cached copy only for files
+    without one; a description whose hash does not match skips the file, with the reason."""
+    import recorder.labels as labels
+    import schemas as s
+    from services.robot_model import cached_description
+
+    desc = cached_description()
+    built: list[str | None] = []
+    real = labels.RobotModel
+    monkeypatch.setattr(labels, "RobotModel",
+                        lambda d: built.append(d.sha256) or real(d))  # fmt: skip
+    with_desc = syn.write_episode(tmp_path / "with.mcap", 1.0, description=s.encode(desc))
+    older = syn.write_episode(tmp_path / "older.mcap", 1.0, seed=1)
+    tampered = desc.model_copy(update={"finger_open": desc.finger_open + 0.01})  # same hash
+    bad = syn.write_episode(tmp_path / "bad.mcap", 1.0, seed=2, description=s.encode(tampered))
+    report = convert([with_desc, older, bad], _opts(tmp_path / "ds"))
+    status = {r.path.name: (r.status, r.reason) for r in report.results}
+    assert status["with.mcap"][0] == status["older.mcap"][0] == "converted", status
+    assert status["bad.mcap"][0] == "skipped" and "sha256" in status["bad.mcap"][1], status
+    assert built == [desc.sha256]  # only the file that carries one; the older used the cache

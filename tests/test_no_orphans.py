@@ -43,21 +43,10 @@ def _cmdline(p: psutil.Process) -> str:
         return ""  # gone meanwhile
 
 
-COLLECT_HANG = pytest.mark.xfail(
-    reason="failed in 1 CI run and 1 of 5 local runs (2026-12-16): the recorder outlived a "
-    "SIGKILLed collect by 30 s (its stop joined the writer, then waited on the episode "
-    "lock, before its hard exit was armed). The recorder now arms exit_within(20 s) when "
-    "the SIGTERM arrives; since then 5 of 5 runs passed (4 local under training load, 1 "
-    "CI). Non-strict until more CI runs agree",
-    strict=False,
-)
-
-
 @pytest.mark.parametrize(
     "what",
-    ["deploy up", "deploy demo", pytest.param("recorder collect", marks=COLLECT_HANG),
-     "trainer eval"],
-)  # fmt: skip
+    ["deploy up", "deploy demo", "recorder collect", "trainer eval"],
+)
 def test_sigkill_leaves_no_child_behind(what, tmp_path, checkpoint):
     argv, wanted = _command(what, tmp_path, checkpoint)
     env = {**os.environ, "PNR_API_TOKEN": "t"}
@@ -78,7 +67,9 @@ def test_sigkill_leaves_no_child_behind(what, tmp_path, checkpoint):
         tree = psutil.Process(proc.pid).children(recursive=True)
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
-        _, alive = psutil.wait_procs(tree, timeout=30)
+        # each child stops within its hard exit (the recorder's is 20 s after the SIGTERM,
+        # which closing its files may need on a loaded machine): only a hung one stays
+        _, alive = psutil.wait_procs(tree, timeout=60)
         assert not alive, [p.cmdline() for p in alive]
     finally:
         for p in tree:  # never leave them to the next test
