@@ -32,10 +32,10 @@ from recorder.convert import (
     features,
 )
 from recorder.mcap_io import EpisodeWriter, read_messages
-from schemas import keys
+from schemas import CONTROL_PERIOD_S, keys
 from services.observation import decode_image
 
-TICK_NS = 20_000_000
+TICK_NS = round(CONTROL_PERIOD_S * 1e9)
 
 
 def tile(src: Path, dst: Path, seconds: float) -> float:

@@ -16,9 +16,9 @@ import numpy as np
 
 import schemas as s
 from recorder.mcap_io import DESCRIPTION_ATTACHMENT, read_attachment, read_messages, read_metadata
-from schemas import DEFAULT_TASK, keys
+from schemas import CONTROL_PERIOD_S, DEFAULT_TASK, keys
 
-TICK_NS = 20_000_000
+TICK_NS = round(CONTROL_PERIOD_S * 1e9)
 CAMERAS = ("head", "gripper")
 
 

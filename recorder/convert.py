@@ -29,13 +29,13 @@ import numpy as np
 
 from recorder.align import CAMERAS, Aligned, Episode, EpisodeError, align, load_episode
 from recorder.labels import EpisodeLabels, label_episode
-from schemas import JOINT_NAMES
+from schemas import CONTROL_PERIOD_S, JOINT_NAMES
 from services.fabric.cli import raise_interrupt
 from services.observation import WRENCH_NAMES, ImageError, decode_image, state_vector
 
 log = logging.getLogger(__name__)
 
-FPS = 50
+FPS = round(1 / CONTROL_PERIOD_S)  # one frame per control tick
 LAYOUTS = ("ftact", "act", "ftact_env")
 EPISODES_FILE = "meta/pnr_episodes.jsonl"
 DATASET_FILE = "meta/pnr_dataset.json"

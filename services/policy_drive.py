@@ -118,6 +118,10 @@ class PolicyDrive:
         self.start()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def stop(self) -> None:
+        """Stop the policy and let go of the robot (whatever state the run is in)."""
         self.stop_policy()
         self.release()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -327,9 +327,7 @@ class RobotDesk:
         """A button press as the bridge sees one: a rising edge, then released."""
         pose = self._tool_pose()
         for pressed in (True, False):
-            self.pub_buttons.put(VrInput(pose=pose, buttons=VrButtons(**{button: pressed}),
-                                         trigger=0.0, grip=0.0, operator=op))  # fmt: skip
-            self.vr_sent += 1
+            self._put(pose, VrButtons(**{button: pressed}), 0.0, 0.0, op, self.pub_buttons)
 
     # ------------------------------------------------------------ teleop input
     def vr(self, v: Viewer, doc: dict) -> None:
@@ -374,9 +372,12 @@ class RobotDesk:
             return {"position": [0.0, 0.0, 0.0], "orientation": [1.0, 0.0, 0.0, 0.0]}
         return {"position": p.tolist(), "orientation": matrix_quat(r)}
 
-    def _put(self, pose: dict, buttons: VrButtons, trigger: float, grip: float, op: str) -> None:
-        self.pub_vr.put(VrInput(pose=pose, buttons=buttons, trigger=trigger, grip=grip,
-                                operator=op))  # fmt: skip
+    def _put(
+        self, pose: dict, buttons: VrButtons, trigger: float, grip: float, op: str, pub=None
+    ) -> None:
+        """On the VR stream (drops stale samples), or on `pub` (button pulses: never)."""
+        (pub or self.pub_vr).put(VrInput(pose=pose, buttons=buttons, trigger=trigger,
+                                         grip=grip, operator=op))  # fmt: skip
         self.vr_sent += 1
 
     def close(self) -> None:

@@ -66,8 +66,7 @@ class RecoveryRun:
         except Exception as err:  # noqa: BLE001 - never leave a recovery hanging
             log.exception("recovery %s crashed", self.doc["id"])
             if self.drive is not None:
-                self.drive.stop_policy()
-                self.drive.release()
+                self.drive.stop()
             outcome = ("failed", f"supervisor error: {type(err).__name__}: {err}")
         state, reason = outcome
         self.sup.finish(self.doc, state, reason)
@@ -132,8 +131,7 @@ class RecoveryRun:
         t0: int | None = None
         while True:
             if self.cancelled.is_set():
-                self.drive.stop_policy()
-                self.drive.release()
+                self.drive.stop()
                 return "cancelled", "cancelled by request"
             if not sup.robot_alive(self.rid):
                 self.drive.stop_policy()
@@ -165,8 +163,7 @@ class RecoveryRun:
                     return self._escalate(ev.stage, ev.reason, ev.evidence, ev.t)
                 sup.stage_event(self.doc, ev)
             if tracker.done:
-                self.drive.stop_policy()
-                self.drive.release()
+                self.drive.stop()
                 return "succeeded", "all stages confirmed"
 
     # ------------------------------------------------------------------ escalation
