@@ -23,14 +23,8 @@ import numpy as np
 
 import schemas as s
 from recorder.align import CAMERAS, align, load_episode
-from recorder.convert import (
-    FPS,
-    ConvertOptions,
-    _preset,
-    _quiet_libraries,
-    convert,
-    features,
-)
+from recorder.convert import ConvertOptions, _preset, _quiet_libraries, convert
+from recorder.dataset_format import FPS, features
 from recorder.mcap_io import EpisodeWriter, read_messages
 from schemas import CONTROL_PERIOD_S, keys
 from services.observation import decode_image

@@ -34,7 +34,7 @@ from recorder.mcap_io import read_messages
 from sim_robot.judge import StageJudge
 
 PRESET_RANK = {"paper": 3, "small": 2, "tiny": 1}
-TERMINAL = {"succeeded", "resolved_by_operator", "failed", "cancelled", "interrupted"}
+TERMINAL = {st.value for st in s.RecoveryState if st.terminal}
 
 
 @dataclass(frozen=True)

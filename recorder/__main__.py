@@ -230,8 +230,9 @@ def convert(
     Appends to an existing dataset; files already in it (same sha256) are skipped,
     so rerunning an interrupted conversion resumes it without duplicates.
     """
-    from recorder.convert import LAYOUTS, ConvertOptions, parse_image_size, print_report
+    from recorder.convert import ConvertOptions, print_report
     from recorder.convert import convert as do_convert
+    from recorder.dataset_format import LAYOUTS, parse_image_size
 
     if layout not in LAYOUTS:
         raise typer.BadParameter(f"--layout must be one of {', '.join(LAYOUTS)}")

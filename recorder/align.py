@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 import schemas as s
-from recorder.mcap_io import DESCRIPTION_ATTACHMENT, read_attachment, read_messages, read_metadata
+from recorder.mcap_io import DESCRIPTION_ATTACHMENT, McapFile
 from schemas import CONTROL_PERIOD_S, DEFAULT_TASK, keys
 
 TICK_NS = round(CONTROL_PERIOD_S * 1e9)
@@ -56,12 +56,12 @@ class Episode:
     description: s.RobotDescription | None = None  # the robot's, as recorded with it
 
 
-def recorded_description(path: Path) -> s.RobotDescription | None:
+def recorded_description(f: McapFile) -> s.RobotDescription | None:
     """The robot description the recorder attached to the file; None for files from
     before it did (their tools use the cached copy). One whose hash does not match is an
     error, as it is when a robot sends it."""
     try:
-        data = read_attachment(path, DESCRIPTION_ATTACHMENT)
+        data = f.attachment(DESCRIPTION_ATTACHMENT)
     except Exception as err:  # noqa: BLE001 - a damaged summary section
         raise EpisodeError(f"unreadable attachments ({type(err).__name__}: {err})") from None
     if data is None:
@@ -110,12 +110,23 @@ def owned_commands(commands: Stream, status: Stream) -> Stream:
 
 def load_episode(path: Path, robot_id: str | None = None) -> Episode:
     """Read an episode file; EpisodeError if it is unreadable or not one robot's episode."""
+
+    def unreadable(err: Exception) -> EpisodeError:  # truncated, or not an MCAP at all
+        return EpisodeError(f"unreadable MCAP ({type(err).__name__}: {err}); try `recorder repair`")
+
     try:
-        meta_all = read_metadata(path)
-    except Exception as err:  # noqa: BLE001 - truncated or not an MCAP at all
-        raise EpisodeError(
-            f"unreadable MCAP ({type(err).__name__}: {err}); try `recorder repair`"
-        ) from None
+        f = McapFile(path)
+    except Exception as err:  # noqa: BLE001
+        raise unreadable(err) from None
+    with f:
+        try:
+            meta_all = f.metadata()
+        except Exception as err:  # noqa: BLE001
+            raise unreadable(err) from None
+        return _read_episode(f, meta_all, robot_id)
+
+
+def _read_episode(f: McapFile, meta_all: dict, robot_id: str | None) -> Episode:
     meta = {**meta_all.get("episode_start", {}), **meta_all.get("episode", {})}
     rid = robot_id or meta.get("robot_id") or s.keys.DEFAULT_ROBOT_ID
     want = {
@@ -129,7 +140,7 @@ def load_episode(path: Path, robot_id: str | None = None) -> Episode:
     }
     raw: dict[str, list[tuple[int, object]]] = {name: [] for name, _ in want.values()}
     try:
-        for rec in read_messages(path):
+        for rec in f.messages():
             hit = want.get(rec.key)
             if hit is None:
                 continue
@@ -149,7 +160,7 @@ def load_episode(path: Path, robot_id: str | None = None) -> Episode:
         return Stream(np.array([t for t, _ in items], dtype=np.int64), [m for _, m in items])
 
     return Episode(
-        path=path,
+        path=f.path,
         metadata=meta,
         joints=stream("joints"),
         wrench=stream("wrench"),
@@ -157,7 +168,7 @@ def load_episode(path: Path, robot_id: str | None = None) -> Episode:
         images={c: stream(c) for c in CAMERAS},
         truth=stream("truth"),
         task=meta.get("task") or DEFAULT_TASK,
-        description=recorded_description(path),
+        description=recorded_description(f),
     )
 
 

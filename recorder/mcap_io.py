@@ -107,11 +107,32 @@ class Record:
     pub_ns: int
 
 
-def read_messages(path: Path) -> Iterator[Record]:
-    """Messages of a valid MCAP file in log-time order."""
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(log_time_order=True):
+class McapFile:
+    """One valid MCAP file open for reading: its metadata, attachments and messages
+    through one handle (the summary section says where each lies)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._file = open(path, "rb")
+        try:
+            self._reader = make_reader(self._file)
+        except BaseException:
+            self._file.close()
+            raise
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+
+    def attachment(self, name: str) -> bytes | None:
+        """The data of the attachment called `name`, or None without one."""
+        for att in self._reader.iter_attachments():
+            if att.name == name:
+                return att.data
+        return None
+
+    def messages(self) -> Iterator[Record]:
+        """Messages in log-time order."""
+        for schema, channel, message in self._reader.iter_messages(log_time_order=True):
             yield Record(
                 channel.topic,
                 schema.name if schema else "",
@@ -120,22 +141,33 @@ def read_messages(path: Path) -> Iterator[Record]:
                 message.publish_time,
             )
 
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> McapFile:
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.close()
+
+
+def read_messages(path: Path) -> Iterator[Record]:
+    """Messages of a valid MCAP file in log-time order."""
+    with McapFile(path) as f:
+        yield from f.messages()
+
 
 DESCRIPTION_ATTACHMENT = "robot_description.json"  # the robot's RobotDescription, as answered
 
 
 def read_attachment(path: Path, name: str) -> bytes | None:
-    """The data of the file's attachment called `name`, or None without one."""
-    with open(path, "rb") as f:
-        for att in make_reader(f).iter_attachments():
-            if att.name == name:
-                return att.data
-    return None
+    with McapFile(path) as f:
+        return f.attachment(name)
 
 
 def read_metadata(path: Path) -> dict[str, dict[str, str]]:
-    with open(path, "rb") as f:
-        return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    with McapFile(path) as f:
+        return f.metadata()
 
 
 def salvage(path: Path) -> tuple[list[Schema], list[Channel], list[Message], list[Metadata], str]:

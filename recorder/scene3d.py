@@ -1,13 +1,14 @@
 """What Foxglove's 3D panel needs, added to a recorded episode: the robot's link frames
 (foxglove.FrameTransforms on /tf, one per recorded JointState, from forward kinematics
-of the robot model), the robot's shapes, the table and the bottles (foxglove.SceneUpdate
+of the robot's MJCF), the robot's shapes, the table and the bottles (foxglove.SceneUpdate
 on /scene: shapes locked to their link frames once, bottles at every SimTruth), and the
 robot description (MJCF) as an attachment.
 
     python -m recorder foxglove EPISODE.mcap [--out EPISODE.3d.mcap]
 
-A copy, not an edit: the recorded file stays as it was. The robot model is the sim's
-(`sim_robot.model`), the only description there is until the robot serves its own.
+A copy, not an edit: the recorded file stays as it was. The robot's body is the
+description the recorder attached to the episode (the cached one for older files); the
+table and bottles are the sim's truth, drawn with the sim's table and bottle sizes.
 """
 
 from __future__ import annotations
@@ -21,10 +22,12 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 import schemas as s
+from recorder.align import recorded_description
+from recorder.mcap_io import McapFile
 from schemas import scene3d as f3
-from sim_robot.model import robot
+from services.robot_model import cached_description
 from sim_robot.model.bottles import KINDS
-from sim_robot.model.world import TABLE_EDGE_X, TABLE_FAR_X, TABLE_HALF_Y, scene_xml
+from sim_robot.model.world import TABLE_EDGE_X, TABLE_FAR_X, TABLE_HALF_Y
 
 WORLD = "world"
 TOOL = "tool"
@@ -47,15 +50,16 @@ def _pose(pos, quat_wxyz) -> f3.FoxPose:
 
 
 class RobotFrames:
-    """Forward kinematics of the robot model into parent -> child link transforms."""
+    """Forward kinematics of the robot's own MJCF into parent -> child link transforms."""
 
-    def __init__(self) -> None:
-        self.xml = scene_xml([])
+    def __init__(self, desc: s.RobotDescription | None = None) -> None:
+        self.desc = desc or cached_description()
+        self.xml = self.desc.mjcf
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m = self.model
-        self.qpos_of = [m.joint(name).qposadr[0] for name in s.JOINT_NAMES]
-        tool = m.site(robot.TOOL_SITE)
+        self.qpos_of = [m.joint(j.name).qposadr[0] for j in self.desc.joints]
+        tool = m.site(self.desc.tool_frame)
         self.tool_body, self.tool_pos = int(tool.bodyid[0]), np.array(tool.pos)
         self.tool_quat = np.array(tool.quat)
         self.bodies = self._robot_bodies()
@@ -102,12 +106,6 @@ class RobotFrames:
         pose = _pose(pos, quat)
         return f3.FrameTransform(timestamp=t, parent_frame_id=parent, child_frame_id=child,
                                  translation=pose.position, rotation=pose.orientation)  # fmt: skip
-
-    def tool_position(self, q) -> np.ndarray:
-        """The sim's own tool position for q (what the transforms must compose to)."""
-        self.data.qpos[self.qpos_of] = q
-        mujoco.mj_kinematics(self.model, self.data)
-        return np.array(self.data.site(robot.TOOL_SITE).xpos)
 
     def robot_shapes(self, stamp_ns: int) -> list[f3.SceneEntity]:
         """One entity per link with its visible geoms, locked to the link's frame."""
@@ -174,8 +172,10 @@ def world_entities(truth: s.SimTruth, stamp_ns: int) -> list[f3.SceneEntity]:
 
 
 def add_3d(src: Path, dst: Path) -> dict[str, int]:
-    """Copy `src` to `dst` with /tf, /scene and the robot description added."""
-    frames = RobotFrames()
+    """Copy `src` to `dst` with /tf, /scene and the robot description added (EpisodeError
+    when the episode's own description was tampered with)."""
+    with McapFile(src) as f:
+        frames = RobotFrames(recorded_description(f))
     counts = {"tf": 0, "scene": 0}
     with open(src, "rb") as fin, open(dst, "xb") as fout:
         reader = make_reader(fin)
@@ -218,6 +218,9 @@ def add_3d(src: Path, dst: Path) -> dict[str, int]:
                 counts["scene"] += 1
         for md in reader.iter_metadata():
             w.add_metadata(md.name, md.metadata)
+        for att in reader.iter_attachments():  # the recorded description among them
+            w.add_attachment(create_time=att.create_time, log_time=att.log_time, name=att.name,
+                             media_type=att.media_type, data=att.data)  # fmt: skip
         w.add_attachment(create_time=0, log_time=0, name="robot_description.xml",
                          media_type="application/xml", data=frames.xml.encode())  # fmt: skip
         w.finish()

@@ -25,7 +25,6 @@ from schemas.messages import (
     ClockMode,
     CommandSource,
     CompressedImage,
-    Contact,
     ControlAction,
     ControlReply,
     ControlRequest,
@@ -35,7 +34,6 @@ from schemas.messages import (
     JointCommand,
     JointState,
     Message,
-    ObjectPose,
     Outcome,
     PolicyAction,
     PolicyRunReply,
@@ -48,10 +46,6 @@ from schemas.messages import (
     RecoveryState,
     RobotMode,
     RobotStatus,
-    SceneTruth,
-    SimResetReply,
-    SimResetRequest,
-    SimTruth,
     Stage,
     TeleopEvent,
     TeleopSession,
@@ -62,6 +56,14 @@ from schemas.messages import (
     now_ns,
 )
 from schemas.scene3d import FrameTransforms, SceneUpdate
+from schemas.sim import (
+    Contact,
+    ObjectPose,
+    SceneTruth,
+    SimResetReply,
+    SimResetRequest,
+    SimTruth,
+)
 from schemas.wire import Wire, from_wire, to_wire
 
 __all__ = [

@@ -6,6 +6,7 @@ import re
 from dataclasses import dataclass
 
 from schemas import messages as m
+from schemas import sim
 from schemas.description import RobotDescription, RobotDescriptionRequest
 
 DEFAULT_ROBOT_ID = "ghost-01"
@@ -127,7 +128,7 @@ TOPICS: tuple[Topic, ...] = (
     Topic("camera_head", camera_head, m.CompressedImage, 10.0),
     Topic("cmd_joints", cmd_joints, m.JointCommand, 50.0),
     Topic("status", status, m.RobotStatus, 1.0),
-    Topic("sim_truth", sim_truth, m.SimTruth, 10.0),
+    Topic("sim_truth", sim_truth, sim.SimTruth, 10.0),
     Topic("teleop_vr", teleop_vr, m.VrInput, None),
     Topic("teleop_session", teleop_session, m.TeleopSession, None),
     Topic("handover_request", handover_request, m.HandoverRequest, None),
@@ -140,7 +141,7 @@ TOPICS: tuple[Topic, ...] = (
 QUERYABLES: dict[str, tuple[object, type[m.Message], type[m.Message]]] = {
     "control": (control, m.ControlRequest, m.ControlReply),
     "description": (description, RobotDescriptionRequest, RobotDescription),
-    "sim_reset": (sim_reset, m.SimResetRequest, m.SimResetReply),
+    "sim_reset": (sim_reset, sim.SimResetRequest, sim.SimResetReply),
     "policy_run": (policy_run, m.PolicyRunRequest, m.PolicyRunReply),
 }
 

@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from schemas.keys import check_id
-from schemas.messages import RecoveryState, Stage
+from schemas.messages import RecoveryEvent, RecoveryState, Stage
 
 # the one rule for robot ids: what may become a Zenoh key chunk (schemas.keys.check_id)
 RobotId = Annotated[str, Field(min_length=1, max_length=64), AfterValidator(check_id)]
@@ -46,7 +46,10 @@ class Handback(BaseModel):
     at_ns: int
 
 
-class Recovery(BaseModel):
+class RecoveryRecord(BaseModel):
+    """One recovery, as the supervisor stores it and the REST API returns it. The
+    supervisor's journal is its only writer."""
+
     id: str
     robot_id: str
     case: str
@@ -55,11 +58,16 @@ class Recovery(BaseModel):
     created_ns: int
     updated_ns: int
     reason: str | None = None
-    stages: dict[Stage, StageRecord] = Field(default_factory=dict)
+    stages: dict[Stage, StageRecord] = Field(
+        default_factory=lambda: {st: StageRecord() for st in Stage}
+    )
     escalation: Escalation | None = None
     from_stage: Stage = Stage.PICK
     handbacks: list[Handback] = Field(default_factory=list)
-    events: list[dict[str, Any]] = Field(default_factory=list)  # RecoveryEvent, as JSON
+    events: list[RecoveryEvent] = Field(default_factory=list)
+
+    def stage(self, stage: Stage) -> StageRecord:
+        return self.stages.setdefault(stage, StageRecord())
 
 
 class RobotView(BaseModel):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import signal
 from typing import Annotated
 
 import typer
@@ -11,9 +10,10 @@ from services.fabric.cli import (
     ConfigOpt,
     ConnectOpt,
     ListenOpt,
+    LogLevelOpt,
     ModeOpt,
     RobotIdOpt,
-    exit_within,
+    serve,
     setup_logging,
     zenoh_overrides,
 )
@@ -39,7 +39,7 @@ def main(
     listen: ListenOpt = None,
     mode: ModeOpt = None,
     config: ConfigOpt = None,
-    log_level: Annotated[str | None, typer.Option(help="debug, info, warning, error.")] = None,
+    log_level: LogLevelOpt = None,
 ) -> None:
     """Run the simulated robot until SIGINT/SIGTERM."""
     from sim_robot.node import RobotNode
@@ -57,14 +57,7 @@ def main(
         **zenoh_overrides(connect, listen, mode),
     )
     setup_logging(settings.log_level)
-    node = RobotNode(settings)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: node.stop_event.set())
-    try:
-        node.run()
-    finally:
-        exit_within(10.0)  # a Zenoh close can hang when the router went first
-        node.close()
+    serve(RobotNode(settings))
 
 
 if __name__ == "__main__":

@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import zenoh
@@ -21,8 +20,6 @@ from schemas import (
     CONTROL_PERIOD_S,
     JOINT_NAMES,
     ClockMode,
-    CommandSource,
-    ControlAction,
     ControlReply,
     ControlRequest,
     JointCommand,
@@ -44,6 +41,7 @@ from services.fabric import (
     open_session,
 )
 from sim_robot.description import describe
+from sim_robot.ownership import Owner, decide
 from sim_robot.physics import SUBSTEPS, TICK_S, TIMESTEP, GhostSim
 from sim_robot.render import CameraWorker
 from sim_robot.safety import FINGERS, CommandGate, rate_limit
@@ -55,12 +53,6 @@ log = logging.getLogger(__name__)
 
 NS = 1_000_000_000
 RATES_HZ = {"wrench": 40.0, "gripper": 30.0, "head": 10.0, "truth": 10.0}
-
-
-@dataclass
-class Owner:
-    client_id: str
-    source: CommandSource | None
 
 
 class Schedule:
@@ -170,44 +162,14 @@ class RobotNode:
 
     def _on_control(self, req: ControlRequest) -> ControlReply:
         with self._lock:
-            o = self.owner
-            if req.action in (ControlAction.CLAIM, ControlAction.PREEMPT):
-                if not req.client_id:
-                    return ControlReply(ok=False, reason=f"{req.action} needs client_id")
-                taken = o is not None and o.client_id != req.client_id
-                if taken and req.action == ControlAction.CLAIM:
-                    return ControlReply(
-                        ok=False,
-                        owner=o.client_id,
-                        source=o.source,
-                        reason=f"the robot is held by {o.client_id}; only a pre-empt takes it",
-                    )
-                if taken:
-                    log.warning("control pre-empted from %s by %s", o.client_id, req.client_id)
-                self.owner = Owner(req.client_id, req.source)
+            d = decide(self.owner, req)
+            self.owner = d.owner
+            if d.change is not None:  # a new owner's or a free robot's: no old command
                 self.latest_cmd = None
+                self._status_dirty = True
+            if d.change == "claimed":
                 self.hold_target = None
-                self._status_dirty = True
-                log.info("control claimed by %s (%s)", req.client_id, req.source)
-            elif req.action == ControlAction.RELEASE:
-                if self.owner is None:
-                    return ControlReply(ok=True, reason="no owner")
-                if req.client_id != self.owner.client_id:  # a release names the owner
-                    return ControlReply(
-                        ok=False,
-                        owner=self.owner.client_id,
-                        source=self.owner.source,
-                        reason=f"{req.client_id} does not own the robot",
-                    )
-                log.info("control released by %s", self.owner.client_id)
-                self.owner = None
-                self.latest_cmd = None
-                self._status_dirty = True
-                return ControlReply(ok=True)
-            o = self.owner
-            return ControlReply(
-                ok=True, owner=o.client_id if o else None, source=o.source if o else None
-            )
+            return d.reply
 
     def _on_reset(self, req: SimResetRequest) -> SimResetReply:
         done = threading.Event()

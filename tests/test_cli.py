@@ -54,6 +54,11 @@ def test_settings_precedence(tmp_path, monkeypatch):
     assert (s.robot_id, s.port, s.zenoh.mode) == ("from-file", 9002, "client")
     s = DeploySettings.load(cfg, port=9003, zenoh={"connect": ["tcp/127.0.0.1:1"]})
     assert s.port == 9003 and s.zenoh.connect == ["tcp/127.0.0.1:1"] and s.zenoh.mode == "client"
+    as_json = tmp_path / "deploy.json"  # any other suffix is JSON
+    as_json.write_text('{"router_id": "r-json", "zenoh": {"listen": ["tcp/0.0.0.0:7448"]}}')
+    s = DeploySettings.load(as_json, zenoh={"connect": ["tcp/127.0.0.1:1"]})
+    assert (s.router_id, s.zenoh.listen) == ("r-json", ["tcp/0.0.0.0:7448"])
+    assert s.zenoh.connect == ["tcp/127.0.0.1:1"] and s.port == 9002  # the env still counts
     with pytest.raises(ValueError):
         DeploySettings.load(None, robot_id="bad/id")
     with pytest.raises(FileNotFoundError):

@@ -14,7 +14,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from recorder.convert import EPISODES_FILE, ConvertOptions, convert, source_file, source_path
+from recorder.convert import ConvertOptions, convert
+from recorder.dataset_format import EPISODES_FILE, source_file, source_path
 from tests import synthetic_episode as syn
 from tests.conftest import ROOT
 

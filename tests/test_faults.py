@@ -30,7 +30,7 @@ from tests.conftest import free_port
 RID = "ghost-01"
 TOKEN = "fault-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-TERMINAL = ("succeeded", "resolved_by_operator", "failed", "cancelled", "interrupted")
+TERMINAL = tuple(st.value for st in s.RecoveryState if st.terminal)
 
 
 class Stack:

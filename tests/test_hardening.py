@@ -11,8 +11,10 @@ import pytest
 
 import schemas as s
 from recorder.align import Stream, owned_commands
-from recorder.convert import EPISODES_FILE, ConvertOptions, convert
+from recorder.convert import ConvertOptions, convert
+from recorder.dataset_format import EPISODES_FILE
 from recorder.mcap_io import EpisodeWriter
+from schemas.rest import RecoveryRecord
 from services.supervisor.store import RecoveryStore
 from tests import synthetic_episode as syn
 
@@ -122,11 +124,15 @@ def test_a_torn_last_journal_line_does_not_block_a_resume(tmp_path):
 
 def test_a_restart_interrupts_every_stale_record_however_old(tmp_path):
     store = RecoveryStore(tmp_path / "sup.sqlite")
-    doc = {"robot_id": "ghost-01", "state": "running"}
-    store.save({**doc, "id": "old", "created_ns": 1})
+
+    def record(id: str, state: str, created_ns: int) -> RecoveryRecord:
+        return RecoveryRecord(id=id, robot_id="ghost-01", case="fallen_bottle", state=state,
+                              created_ns=created_ns, updated_ns=created_ns)  # fmt: skip
+
+    store.save(record("old", "running", 1))
     for i in range(150):  # newer, finished records: more than one page of list()
-        store.save({**doc, "id": f"r{i}", "state": "succeeded", "created_ns": 10 + i})
+        store.save(record(f"r{i}", "succeeded", 10 + i))
     assert store.mark_interrupted() == ["old"]
-    assert store.get("old")["state"] == "interrupted"
+    assert store.get("old").state == "interrupted"
     assert store.active_for("ghost-01") is None
     store.close()

@@ -32,16 +32,28 @@ def _compose(tf: s.FrameTransforms, child: str) -> np.ndarray:
 
 
 def test_the_link_frames_compose_to_the_sims_tool_position():
+    """Frames from the robot's description, checked against the simulator's own world."""
+    import mujoco
+
+    from sim_robot.physics import GhostSim
+    from sim_robot.scenario import generate
+
     frames = RobotFrames()
+    sim = GhostSim(generate(0, "trained"))
     rng = np.random.default_rng(0)
     for k in range(20):
         q = HOME + (rng.uniform(-0.4, 0.4, 10) if k else 0) * np.r_[np.ones(8), 0, 0]
         tf = frames.transforms(q, 10**18)
-        assert np.linalg.norm(_compose(tf, TOOL) - frames.tool_position(q)) < 1e-3
+        sim.data.qpos[sim.qadr] = q
+        mujoco.mj_kinematics(sim.model, sim.data)
+        assert np.linalg.norm(_compose(tf, TOOL) - sim.tool_position()) < 1e-3
 
 
 def test_an_episode_gets_tf_scene_and_description(tmp_path):
-    src = write_episode(tmp_path / "ep.mcap", seconds=1.0)
+    from services.robot_model import cached_description
+
+    attached = s.encode(cached_description())  # as the recorder attaches the robot's
+    src = write_episode(tmp_path / "ep.mcap", seconds=1.0, description=attached)
     counts = add_3d(src, tmp_path / "ep.3d.mcap")
     with open(src, "rb") as f:
         before = make_reader(f).get_summary().statistics.channel_message_counts
@@ -58,7 +70,9 @@ def test_an_episode_gets_tf_scene_and_description(tmp_path):
     joints = next(v for cid, v in before.items() if summary.channels[cid].topic.endswith("joints"))
     assert after[topics["/tf"]] == counts["tf"] == joints
     assert sum(after.values()) == sum(before.values()) + counts["tf"] + counts["scene"]
-    assert attachments[0].name == "robot_description.xml" and b"<mujoco" in attachments[0].data
+    by_name = {a.name: a.data for a in attachments}
+    assert b"<mujoco" in by_name["robot_description.xml"]
+    assert by_name["robot_description.json"] == attached  # the recorded one, copied
     shapes = [e for u in scene for e in u.entities if e.id.startswith("robot/")]
     assert len(shapes) >= 8 and all(e.frame_locked for e in shapes)  # every link, drawn
     assert {e.frame_id for e in shapes} <= {t.child_frame_id for t in RobotFrames().transforms(

@@ -10,6 +10,7 @@ from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from schemas.rest import RecoveryRecord
 from services.fabric import ZenohSettings, declare_alive
 from services.supervisor.app import create_app
 from services.supervisor.core import Supervisor
@@ -190,11 +191,10 @@ def test_one_active_recovery_per_robot_and_a_restart_interrupts_it(api, session,
     finally:
         token.undeclare()
     # A record a crashed supervisor left running is marked interrupted on restart.
-    doc = dict(doc, id="r-left-running", state="running")
-    sup.store.save(doc)
+    sup.store.save(RecoveryRecord.model_validate(dict(doc, id="r-left-running", state="running")))
     other = make_supervisor(router, tmp_path / "sup.sqlite")
     try:
-        assert other.store.get("r-left-running")["state"] == "interrupted"
+        assert other.store.get("r-left-running").state == "interrupted"
     finally:
         other.close()
 
@@ -204,7 +204,9 @@ def test_a_stuck_record_can_be_cancelled_and_frees_its_robot(api):
     stuck = {"id": "r-stuck", "robot_id": "ghost-05", "case": "fallen_bottle", "state": "pending",
              "checkpoint": None, "created_ns": 1, "updated_ns": 1, "reason": None,
              "stages": {}, "escalation": None, "events": []}  # fmt: skip
-    sup.store.save(stuck)  # as a crash between saving and starting would leave it
+    sup.store.save(
+        RecoveryRecord.model_validate(stuck)
+    )  # as a crash between saving and starting would leave it
     body = {"robot_id": "ghost-05", "case": "fallen_bottle"}
     assert client.post("/v1/recoveries", json=body, headers=AUTH).status_code == 409
     doc = client.post("/v1/recoveries/r-stuck/cancel", headers=AUTH).json()
@@ -253,9 +255,12 @@ def test_stage_durations_are_histograms_on_the_robots_clock(api):
     doc = {"id": "r-timed", "robot_id": "ghost-06", "case": "fallen_bottle", "state": "running",
            "checkpoint": None, "created_ns": 1, "updated_ns": 1, "reason": None,
            "stages": {"pick": {}}, "escalation": None, "events": []}  # fmt: skip
-    sup.store.save(doc)
-    sup.stage_event(doc, StageEvent("started", Stage.PICK, t=10.0))
-    sup.stage_event(doc, StageEvent("confirmed", Stage.PICK, t=14.0, at=13.5))  # decided later
+    rec = RecoveryRecord.model_validate(doc)
+    sup.store.save(rec)
+    sup.journal.stage_event(rec, StageEvent("started", Stage.PICK, t=10.0))
+    sup.journal.stage_event(
+        rec, StageEvent("confirmed", Stage.PICK, t=14.0, at=13.5)
+    )  # decided later
     metrics = client.get("/metrics", headers=AUTH).text
     assert 'pnr_stage_duration_seconds_count{stage="pick"} 1.0' in metrics
     assert 'pnr_stage_duration_seconds_sum{stage="pick"} 3.5' in metrics  # when it happened

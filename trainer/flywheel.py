@@ -30,10 +30,9 @@ from pathlib import Path
 
 import httpx
 
+from schemas import RecoveryState
 from sim_robot.scenario import EVAL_SEEDS, FLYWHEEL_SEEDS
 from trainer.stats import wilson
-
-TERMINAL = ("succeeded", "resolved_by_operator", "failed", "cancelled", "interrupted")
 
 
 @dataclass
@@ -211,7 +210,7 @@ def _one_recovery(base: str, token: str, seed: int, timeout_s: float) -> dict:
         raise FlywheelError(f"POST /v1/recoveries -> {r.status_code}: {r.text}")
     rid = r.json()["id"]
     doc = r.json()
-    while doc["state"] not in TERMINAL:
+    while not RecoveryState(doc["state"]).terminal:
         if time.monotonic() - t0 > timeout_s:
             raise FlywheelError(f"recovery {rid} (seed {seed}) not finished in {timeout_s:.0f} s")
         time.sleep(1.0)

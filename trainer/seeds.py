@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-EPISODES_FILE = "meta/pnr_episodes.jsonl"
+from recorder.dataset_format import EPISODES_FILE
 
 
 def dataset_scenarios(root: Path) -> dict[str, list[int]]:

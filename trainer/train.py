@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from deploy import children
+from recorder.dataset_format import DATASET_FILE, EPISODES_FILE
 from trainer.presets import PRESETS, Preset
 from trainer.seeds import dataset_scenarios, merge
 
@@ -53,7 +54,7 @@ class TrainError(Exception):
 
 
 def dataset_layout(root: Path) -> dict:
-    info = root / "meta" / "pnr_dataset.json"
+    info = root / DATASET_FILE
     if not info.is_file():
         raise TrainError(f"{root} is not a dataset written by `recorder convert` (no {info.name})")
     return json.loads(info.read_text())
@@ -68,7 +69,7 @@ def learnable_episodes(root: Path, include_failed: bool) -> tuple[list[int] | No
     """Episode indices to train on (None: all of them), and how many were left out.
     A demonstration recorded as a failure (a scripted mistake, an operator who gave up)
     is kept in the dataset for the detectors, but a policy should not imitate it."""
-    path = root / "meta" / "pnr_episodes.jsonl"
+    path = root / EPISODES_FILE
     if include_failed or not path.is_file():
         return None, 0
     records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]

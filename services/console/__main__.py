@@ -13,6 +13,7 @@ from services.fabric.cli import (
     ConfigOpt,
     ConnectOpt,
     ListenOpt,
+    LogLevelOpt,
     ModeOpt,
     exit_within,
     setup_logging,
@@ -36,7 +37,7 @@ def main(
     listen: ListenOpt = None,
     mode: ModeOpt = None,
     config: ConfigOpt = None,
-    log_level: Annotated[str | None, typer.Option(help="debug, info, warning, error.")] = None,
+    log_level: LogLevelOpt = None,
 ) -> None:
     """Serve the console until SIGINT/SIGTERM."""
     import uvicorn

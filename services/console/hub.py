@@ -185,7 +185,7 @@ class RobotDesk:
 
     def _on_recovery(self, ev: RecoveryEvent, _k: str) -> None:
         self._broadcast({"type": "recovery", **ev.model_dump(mode="json")})
-        if ev.state in ("succeeded", "resolved_by_operator", "failed", "cancelled"):
+        if ev.state.terminal:
             with self.lock:
                 if self.handover is not None and self.handover.recovery_id == ev.recovery_id:
                     self._end_handover()

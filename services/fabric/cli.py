@@ -1,4 +1,5 @@
-"""Command-line flags every process shares: Zenoh endpoints, mode and robot id."""
+"""What every process's command line shares: the Zenoh, robot-id, settings-file and log
+flags, logging, and running until SIGINT/SIGTERM."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import logging
 import os
 import signal
 import threading
-from typing import Annotated
+from typing import Annotated, Protocol
 
 import typer
 
@@ -25,7 +26,9 @@ RobotIdOpt = Annotated[str | None, typer.Option("--robot-id", help="Robot id (de
 ConfigOpt = Annotated[
     str | None, typer.Option("--config", help="Settings file (TOML or JSON) for this process.")
 ]
-LogLevelOpt = Annotated[str, typer.Option("--log-level", help="debug, info, warning, error.")]
+LogLevelOpt = Annotated[
+    str | None, typer.Option("--log-level", help="debug, info, warning, error (default info).")
+]
 
 
 def zenoh_overrides(
@@ -66,3 +69,34 @@ def raise_interrupt(signum: int, _frame=None) -> None:
     cutting it short (SIGKILL still ends the process)."""
     signal.signal(signum, signal.SIG_IGN)
     raise KeyboardInterrupt
+
+
+class Stoppable(Protocol):
+    stop_event: threading.Event  # set to stop
+
+    def close(self) -> None: ...
+
+
+class Process(Stoppable, Protocol):
+    """A long-running service: run() returns once stop_event is set; close() frees it."""
+
+    def run(self) -> None: ...
+
+
+def serve(main: Process, *helpers: Stoppable) -> None:
+    """Run `main` until SIGINT/SIGTERM, which stops it and its helpers (threads beside it);
+    then close the helpers and `main`, within 10 s: a Zenoh close can hang when the router
+    went first."""
+
+    def stop(*_) -> None:
+        for p in (main, *helpers):
+            p.stop_event.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, stop)
+    try:
+        main.run()
+    finally:
+        exit_within(10.0)
+        for p in (*helpers, main):
+            p.close()

@@ -52,6 +52,7 @@ class TypedPublisher(Generic[M]):
             ),
             priority=priority,
         )
+        self._id = self._pub.id  # the source of every sample, for subscribers' gap counts
         self._seq = itertools.count()
         self._lock = threading.Lock()
         self.sent = 0
@@ -68,7 +69,7 @@ class TypedPublisher(Generic[M]):
                 wire.payload,
                 encoding=_encoding(wire.encoding),
                 attachment=wire.attachment,
-                source_info=zenoh.SourceInfo(self._pub.id, seq),
+                source_info=zenoh.SourceInfo(self._id, seq),
             )
             self.sent += 1
         return seq
@@ -163,12 +164,13 @@ class TypedSubscriber(Generic[M]):
             maxlen=1 if handler == "latest" else capacity
         )
         self._latest: M | None = None
+        self._exact = not any(c in key for c in "*$")  # every sample's key is `key`
         self._sub = session.declare_subscriber(key, self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
             return
-        key = str(sample.key_expr)
+        key = self.key if self._exact else str(sample.key_expr)
         att = sample.attachment
         item = (
             sample.payload.to_bytes(),

@@ -3,7 +3,6 @@ streams joint commands (start and stop them through `policy/{rid}/run`)."""
 
 from __future__ import annotations
 
-import signal
 from typing import Annotated
 
 import typer
@@ -12,8 +11,9 @@ from services.fabric.cli import (
     ConfigOpt,
     ConnectOpt,
     ListenOpt,
+    LogLevelOpt,
     ModeOpt,
-    exit_within,
+    serve,
     setup_logging,
     zenoh_overrides,
 )
@@ -31,7 +31,7 @@ def main(
     listen: ListenOpt = None,
     mode: ModeOpt = None,
     config: ConfigOpt = None,
-    log_level: Annotated[str | None, typer.Option(help="debug, info, warning, error.")] = None,
+    log_level: LogLevelOpt = None,
 ) -> None:
     """Serve policies until SIGINT/SIGTERM."""
     from services.policy_server.server import PolicyServer
@@ -45,14 +45,7 @@ def main(
         **zenoh_overrides(connect, listen, mode),
     )
     setup_logging(s.log_level)
-    server = PolicyServer(s)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: server.stop_event.set())
-    try:
-        server.run()
-    finally:
-        exit_within(10.0)  # a Zenoh close can hang when the router went first
-        server.close()
+    serve(PolicyServer(s))
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from schemas import ARM_JOINTS as ARM
 from schemas import CONTROL_PERIOD_S as TICK_S
 from schemas import FINGER_JOINTS as FINGERS
 from schemas import Stage
-from services.stages.signals import Hold, LowPass, RobotKinematics
+from services.stages.signals import Hold, LowPass, RobotKinematics, Signals
 
 STAGES = (Stage.PICK, Stage.PRESS, Stage.PLACE)
 STAGE_INDEX = {Stage.PICK: 0, Stage.PRESS: 1, Stage.PLACE: 2}
@@ -158,8 +158,8 @@ class StageTracker:
         sig = self._signals(obs)
         if first:
             if self.start != Stage.PICK:  # the grasp and payload as they are now
-                self._load_w = sig["f_world"].copy()
-                self._grasp_aperture = sig["aperture"]
+                self._load_w = sig.f_world.copy()
+                self._grasp_aperture = sig.aperture
             out.append(self._start(self.start, obs.t))
         fail = self._limits(obs, sig)
         if fail is None:
@@ -183,7 +183,7 @@ class StageTracker:
         return out
 
     # ------------------------------------------------------------------ signals
-    def _signals(self, obs: TickObservation) -> dict[str, float | np.ndarray | bool]:
+    def _signals(self, obs: TickObservation) -> Signals:
         lim = self.lim
         q = np.asarray(obs.position, dtype=float)
         cmd = obs.command if obs.command is not None else self._last_cmd
@@ -192,7 +192,6 @@ class StageTracker:
         self._last_cmd = cmd
         tool, rot = self.kin.update(q)
         f = self._f(obs.force)
-        tq = self._tq(obs.torque)
         aperture = float(q[FINGERS].sum())
         cmd_aperture = float(cmd[FINGERS].sum())
         squeeze = float(-np.mean(obs.effort[FINGERS]))
@@ -201,75 +200,75 @@ class StageTracker:
             and aperture > lim.empty_aperture_m
             and cmd_aperture < aperture - 0.005
         )
-        return {
-            "q": q,
-            "cmd": cmd,
-            "new_cmd": new_cmd,
-            "tool": tool,
-            "rot": rot,
-            "f": f,
-            "tq": tq,
-            "f_world": rot @ f,
-            "aperture": aperture,
-            "cmd_aperture": cmd_aperture,
-            "squeeze": squeeze,
-            "held": self._grasp(on_object, obs.t),
-            "empty_closed": aperture < lim.empty_aperture_m and cmd_aperture < lim.empty_aperture_m,
-            "opening": cmd_aperture > aperture + 0.005,
-        }
+        return Signals(
+            q=q,
+            cmd=cmd,
+            new_cmd=new_cmd,
+            tool=tool,
+            rot=rot,
+            f=f,
+            tq=self._tq(obs.torque),
+            f_world=rot @ f,
+            aperture=aperture,
+            cmd_aperture=cmd_aperture,
+            squeeze=squeeze,
+            held=self._grasp(on_object, obs.t),
+            empty_closed=aperture < lim.empty_aperture_m and cmd_aperture < lim.empty_aperture_m,
+            opening=cmd_aperture > aperture + 0.005,
+        )
 
-    def _limits(self, obs: TickObservation, sig) -> str | None:
+    def _limits(self, obs: TickObservation, sig: Signals) -> str | None:
         lim = self.lim
-        fmag = float(np.linalg.norm(sig["f"]))
-        tmag = float(np.linalg.norm(sig["tq"]))
+        fmag = float(np.linalg.norm(sig.f))
+        tmag = float(np.linalg.norm(sig.tq))
         if self._excess(fmag > lim.excess_force_n or tmag > lim.excess_torque_nm, obs.t):
             return f"excess wrench: {fmag:.0f} N, {tmag:.1f} N m"
-        err = float(np.max(np.abs(sig["cmd"][ARM] - sig["q"][ARM])))
+        err = float(np.max(np.abs(sig.cmd[ARM] - sig.q[ARM])))
         if self._tracking(err > lim.tracking_rad, obs.t):
             return f"tracking error {err:.2f} rad for {lim.tracking_s:.1f} s (arm blocked?)"
-        moving = float(np.max(np.abs(obs.velocity))) > 0.02 or bool(sig["new_cmd"])
+        moving = float(np.max(np.abs(obs.velocity))) > 0.02 or bool(sig.new_cmd)
         if self._still(not moving, obs.t):
             return f"no progress: robot still for {lim.stall_s:.0f} s"
         return None
 
     # ------------------------------------------------------------------ stages
-    def _pick(self, obs: TickObservation, sig) -> StageEvent | str | None:
+    def _pick(self, obs: TickObservation, sig: Signals) -> StageEvent | str | None:
         lim = self.lim
-        if sig["empty_closed"] and not self._closed_empty:
+        if sig.empty_closed and not self._closed_empty:
             self._closed_empty = True
             self._misses += 1
             if self._misses >= lim.max_misses:
                 return f"grasp closed on nothing {self._misses} times"
-        elif not sig["empty_closed"]:
+        elif not sig.empty_closed:
             self._closed_empty = False
-        if not sig["held"]:
+        if not sig.held:
             self._grasp_z = None
             return None
         if self._grasp_z is None:
-            self._grasp_z = float(sig["tool"][2])
-            self._grasp_fw = sig["f_world"].copy()
-        lift = float(sig["tool"][2]) - self._grasp_z
+            self._grasp_z = float(sig.tool[2])
+            self._grasp_fw = sig.f_world.copy()
+        lift = float(sig.tool[2]) - self._grasp_z
         if lift < lim.lift_m:
             return None
-        self._load_w = sig["f_world"].copy()
-        self._grasp_aperture = sig["aperture"]
+        self._load_w = sig.f_world.copy()
+        self._grasp_aperture = sig.aperture
         return self._confirm(
             obs.t,
-            aperture_mm=sig["aperture"] * 1e3,
-            squeeze_n=sig["squeeze"],
+            aperture_mm=sig.aperture * 1e3,
+            squeeze_n=sig.squeeze,
             lift_mm=lift * 1e3,
             load_n=float(np.linalg.norm(self._load_w - self._grasp_fw)),
             misses=self._misses,
         )
 
-    def _press(self, obs: TickObservation, sig) -> StageEvent | str | None:
+    def _press(self, obs: TickObservation, sig: Signals) -> StageEvent | str | None:
         lim = self.lim
         lost = self._grasp_lost(sig)
         if lost:
             return f"{lost} during press"
-        residual = sig["f"] - sig["rot"].T @ self._load_w
+        residual = sig.f - sig.rot.T @ self._load_w
         rmag = float(np.linalg.norm(residual))
-        ty, tz = float(sig["tq"][1]), float(sig["tq"][2])
+        ty, tz = float(sig.tq[1]), float(sig.tq[2])
         touching = (
             rmag > lim.press_force_n
             or abs(ty) > lim.press_torque_nm
@@ -283,21 +282,21 @@ class StageTracker:
                 self._upright_t = obs.t
         if touching:
             self._peak_f = max(self._peak_f, rmag)
-            self._peak_fx = max(self._peak_fx, abs(float(sig["f"][0])))
+            self._peak_fx = max(self._peak_fx, abs(float(sig.f[0])))
             self._peak_ty = max(self._peak_ty, abs(ty))
             self._peak_tz = max(self._peak_tz, abs(tz))
         if self._contact(touching, obs.t) and self._contact_t is None:
             self._contact_t = obs.t
-            self._contact_z = float(sig["tool"][2])
+            self._contact_z = float(sig.tool[2])
         if self._contact_t is None:
             return None
-        self._travel = max(self._travel, self._contact_z - float(sig["tool"][2]))
+        self._travel = max(self._travel, self._contact_z - float(sig.tool[2]))
         frac = lim.settle_fraction
         quiet = (
             rmag < max(lim.quiet_force_n, frac * self._peak_f)
             and abs(ty) < max(lim.quiet_torque_nm, frac * self._peak_ty)
             and abs(tz) < max(lim.quiet_torque_nm, frac * self._peak_tz)
-            and sig["held"]
+            and sig.held
         )
         if not self._quiet(quiet, obs.t) or self._travel < lim.press_travel_m:
             return None
@@ -310,29 +309,29 @@ class StageTracker:
             peak_fx_n=self._peak_fx,
             peak_ty_nm=self._peak_ty,
             peak_tz_nm=self._peak_tz,
-            aperture_mm=sig["aperture"] * 1e3,
+            aperture_mm=sig.aperture * 1e3,
         )
 
-    def _place(self, obs: TickObservation, sig) -> StageEvent | str | None:
+    def _place(self, obs: TickObservation, sig: Signals) -> StageEvent | str | None:
         lim = self.lim
         if self._release_at is None:
-            residual = sig["f"] - sig["rot"].T @ self._load_w
+            residual = sig.f - sig.rot.T @ self._load_w
             rmag = float(np.linalg.norm(residual))
             self._peak_f = max(self._peak_f, rmag)
             if rmag > lim.transfer_force_n:
                 self._transfer = True
-            released = sig["opening"] or sig["aperture"] > self._grasp_aperture + lim.release_m
+            released = sig.opening or sig.aperture > self._grasp_aperture + lim.release_m
             if released:
-                self._release_at = sig["tool"].copy()
+                self._release_at = sig.tool.copy()
                 return None
-            if sig["aperture"] < lim.empty_aperture_m:
+            if sig.aperture < lim.empty_aperture_m:
                 return "grasp lost (fingers closed on nothing) before placing"
             return None
-        if self._released_t is None and sig["aperture"] > self._grasp_aperture + lim.released_m:
+        if self._released_t is None and sig.aperture > self._grasp_aperture + lim.released_m:
             self._released_t = obs.t
-        away = float(np.linalg.norm(sig["tool"] - self._release_at))
-        fmag = float(np.linalg.norm(sig["f"]))
-        opened = sig["aperture"] > self._grasp_aperture + lim.release_m
+        away = float(np.linalg.norm(sig.tool - self._release_at))
+        fmag = float(np.linalg.norm(sig.f))
+        opened = sig.aperture > self._grasp_aperture + lim.release_m
         if not opened or away < lim.away_m or fmag > lim.empty_force_n:
             return None
         return self._confirm(
@@ -345,10 +344,10 @@ class StageTracker:
         )
 
     # ------------------------------------------------------------------ helpers
-    def _grasp_lost(self, sig) -> str | None:
-        if sig["aperture"] < self.lim.empty_aperture_m:
+    def _grasp_lost(self, sig: Signals) -> str | None:
+        if sig.aperture < self.lim.empty_aperture_m:
             return "grasp lost (fingers closed on nothing)"
-        if sig["opening"] or sig["aperture"] > self._grasp_aperture + self.lim.release_m:
+        if sig.opening or sig.aperture > self._grasp_aperture + self.lim.release_m:
             return "grasp released"
         return None
 
@@ -368,14 +367,14 @@ class StageTracker:
         ev["decided_after_s"] = round(t - at, 3)
         return StageEvent("confirmed", self.stage, t, ev, at=at)
 
-    def _fail(self, t: float, reason: str, sig) -> StageEvent:
+    def _fail(self, t: float, reason: str, sig: Signals) -> StageEvent:
         assert self.stage is not None
         ev = {
-            "aperture_mm": round(float(sig["aperture"]) * 1e3, 2),
-            "squeeze_n": round(float(sig["squeeze"]), 2),
-            "force_n": round(float(np.linalg.norm(sig["f"])), 2),
-            "torque_nm": round(float(np.linalg.norm(sig["tq"])), 3),
-            "tool_z_m": round(float(sig["tool"][2]), 4),
+            "aperture_mm": round(float(sig.aperture) * 1e3, 2),
+            "squeeze_n": round(float(sig.squeeze), 2),
+            "force_n": round(float(np.linalg.norm(sig.f)), 2),
+            "torque_nm": round(float(np.linalg.norm(sig.tq)), 3),
+            "tool_z_m": round(float(sig.tool[2]), 4),
             "stage_s": round(t - self._stage_t0, 3),
         }
         self.failure = StageEvent("failed", self.stage, t, ev, reason)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from services.robot_model import RobotModel
@@ -22,6 +24,26 @@ class RobotKinematics:
         """Tool position (3,) and F/T sensor rotation (3, 3, sensor to world) at q."""
         tool, _, ft = self.robot.forward(q)
         return tool, ft
+
+
+@dataclass(frozen=True)
+class Signals:
+    """What the detectors read at one tick, derived once from its joints and wrench."""
+
+    q: np.ndarray  # joint positions (rad, m for the fingers)
+    cmd: np.ndarray  # the latest commanded positions (q when none came yet)
+    new_cmd: bool  # the command changed since the last tick
+    tool: np.ndarray  # tool position, world frame (m)
+    rot: np.ndarray  # F/T sensor rotation, sensor to world
+    f: np.ndarray  # filtered force, sensor frame (N)
+    tq: np.ndarray  # filtered torque, sensor frame (N m)
+    f_world: np.ndarray  # the force in the world frame
+    aperture: float  # finger opening (m, both fingers)
+    cmd_aperture: float  # commanded opening
+    squeeze: float  # mean finger closing effort (N)
+    held: bool  # a grasp on an object has held for the hold time
+    empty_closed: bool  # closed, and commanded closed, on nothing
+    opening: bool  # commanded open beyond where the fingers are
 
 
 class LowPass:

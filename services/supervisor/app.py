@@ -22,11 +22,10 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from prometheus_client import generate_latest
 
-from schemas.rest import Recovery, RecoveryCreate, RobotView
+from schemas.rest import RecoveryCreate, RecoveryRecord, RobotView
 from services import problems
 from services.supervisor.cases import CASES
 from services.supervisor.core import Conflict, Supervisor
-from services.supervisor.recovery import TERMINAL
 
 RETRY_MS = 2000  # an EventSource reconnects after this long, then resumes by Last-Event-ID
 bearer_scheme = HTTPBearer(
@@ -80,11 +79,11 @@ NOT_FOUND = problems.responses(404)
 @recoveries.post(
     "",
     status_code=202,
-    response_model=Recovery,
+    response_model=RecoveryRecord,
     dependencies=[Depends(require_token)],
     responses=problems.responses(401, 409, 422),
 )
-def create_recovery(body: RecoveryCreate, sup: Sup) -> dict:
+def create_recovery(body: RecoveryCreate, sup: Sup) -> RecoveryRecord:
     """Start a recovery on a robot; it runs in the background (poll it or stream its events)."""
     if body.case not in CASES:
         raise HTTPException(422, {"error": f"unknown case {body.case!r}", "known": sorted(CASES)})
@@ -96,11 +95,13 @@ def create_recovery(body: RecoveryCreate, sup: Sup) -> dict:
 
 @recoveries.get(
     "",
-    response_model=list[Recovery],
+    response_model=list[RecoveryRecord],
     dependencies=READ,
     responses=problems.responses(401, 422),
 )
-def list_recoveries(sup: Sup, robot_id: str | None = None, limit: int = 100) -> list[dict]:
+def list_recoveries(
+    sup: Sup, robot_id: str | None = None, limit: int = 100
+) -> list[RecoveryRecord]:
     if not 1 <= limit <= 1000:
         raise HTTPException(422, "limit must be within 1..1000")
     return sup.store.list(robot_id, limit)
@@ -108,28 +109,28 @@ def list_recoveries(sup: Sup, robot_id: str | None = None, limit: int = 100) -> 
 
 @recoveries.get(
     "/{recovery_id}",
-    response_model=Recovery,
+    response_model=RecoveryRecord,
     dependencies=READ,
     responses={**NOT_FOUND, **UNAUTHORIZED},
 )
-def get_recovery(recovery_id: str, sup: Sup) -> dict:
-    doc = sup.store.get(recovery_id)
-    if doc is None:
+def get_recovery(recovery_id: str, sup: Sup) -> RecoveryRecord:
+    rec = sup.store.get(recovery_id)
+    if rec is None:
         raise HTTPException(404, f"no recovery {recovery_id}")
-    return doc
+    return rec
 
 
 @recoveries.post(
     "/{recovery_id}/cancel",
-    response_model=Recovery,
+    response_model=RecoveryRecord,
     dependencies=[Depends(require_token)],
     responses={**NOT_FOUND, **UNAUTHORIZED},
 )
-def cancel_recovery(recovery_id: str, sup: Sup) -> dict:
-    doc = sup.cancel(recovery_id)
-    if doc is None:
+def cancel_recovery(recovery_id: str, sup: Sup) -> RecoveryRecord:
+    rec = sup.cancel(recovery_id)
+    if rec is None:
         raise HTTPException(404, f"no recovery {recovery_id}")
-    return doc
+    return rec
 
 
 async def event_stream_slot(
@@ -172,21 +173,22 @@ async def recovery_events(
     (proxies drop silent streams)."""
     sent = first
     while True:
-        doc = sup.store.get(recovery_id)
-        if doc is None:
+        rec = sup.store.get(recovery_id)
+        if rec is None:
             return
-        events = doc["events"]
-        for i in range(sent, len(events)):
-            ev = events[i]
-            yield ServerSentEvent(data=ev, event=ev["kind"], id=str(i), retry=RETRY_MS)
-        sent = max(sent, len(events))
-        if doc["state"] in TERMINAL:
+        for i in range(sent, len(rec.events)):
+            ev = rec.events[i]
+            yield ServerSentEvent(
+                data=ev.model_dump(mode="json"), event=ev.kind.value, id=str(i), retry=RETRY_MS
+            )
+        sent = max(sent, len(rec.events))
+        if rec.state.terminal:
             return
         await asyncio.sleep(0.1)
 
 
 @robots.get("", response_model=list[RobotView])
-def list_robots(sup: Sup) -> list[dict]:
+def list_robots(sup: Sup) -> list[RobotView]:
     return sup.robots()
 
 

@@ -16,7 +16,8 @@ import logging
 import threading
 import time
 import uuid
-from typing import TYPE_CHECKING
+
+import zenoh
 
 from schemas import (
     ClockMode,
@@ -32,29 +33,48 @@ from schemas import (
     Wrench,
     keys,
 )
-from services.fabric import TypedSubscriber
+from schemas.rest import RecoveryRecord
+from services.fabric import TypedPublisher, TypedSubscriber
 from services.policy_drive import DriveRefused, PolicyDrive
 from services.robot_model import RobotModel
-from services.stages import RobotKinematics, StageTracker, TickObservation
-
-if TYPE_CHECKING:
-    from services.supervisor.core import Supervisor
+from services.stages import RobotKinematics, StageLimits, StageTracker, TickObservation
+from services.supervisor.fleet import FleetView
+from services.supervisor.journal import RecoveryJournal
+from services.supervisor.settings import SupervisorSettings
 
 log = logging.getLogger(__name__)
 
-TERMINAL = tuple(s.value for s in RecoveryState if s.terminal)
-HANDBACK = "handback"  # what _escalate returns when the operator hands the task back
+# How a recovery ends (its final state and why), or, from a handover, the stage an
+# operator handed the task back at: the policy goes on from there.
+Ending = tuple[RecoveryState, str]
+FAILED, SUCCEEDED, CANCELLED = (
+    RecoveryState.FAILED,
+    RecoveryState.SUCCEEDED,
+    RecoveryState.CANCELLED,
+)
 
 
 class RecoveryRun:
-    def __init__(self, sup: Supervisor, doc: dict):
-        self.sup = sup
-        self.doc = doc
-        self.rid = doc["robot_id"]
+    """Reads the fleet, writes its record through the journal, drives the robot through a
+    PolicyDrive: nothing else of the supervisor."""
+
+    def __init__(
+        self,
+        rec: RecoveryRecord,
+        *,
+        z: zenoh.Session,
+        fleet: FleetView,
+        journal: RecoveryJournal,
+        settings: SupervisorSettings,
+        limits: StageLimits,
+    ):
+        self.rec = rec
+        self.rid = rec.robot_id
+        self.z, self.fleet, self.journal, self.s, self.limits = z, fleet, journal, settings, limits
         self.cancelled = threading.Event()
         self._latest: dict[str, object] = {}
         self.drive: PolicyDrive | None = None  # the policy's hold on the robot, once checked
-        self.thread = threading.Thread(target=self._run, daemon=True, name=f"rec-{doc['id']}")
+        self.thread = threading.Thread(target=self._run, daemon=True, name=f"rec-{rec.id}")
 
     def start(self) -> None:
         self.thread.start()
@@ -62,35 +82,37 @@ class RecoveryRun:
     # ------------------------------------------------------------------ steps
     def _run(self) -> None:
         try:
-            outcome = self._recover()
+            state, reason = self._recover()
         except Exception as err:  # noqa: BLE001 - never leave a recovery hanging
-            log.exception("recovery %s crashed", self.doc["id"])
+            log.exception("recovery %s crashed", self.rec.id)
             if self.drive is not None:
                 self.drive.stop()
-            outcome = ("failed", f"supervisor error: {type(err).__name__}: {err}")
-        state, reason = outcome
-        self.sup.finish(self.doc, state, reason)
+            state, reason = FAILED, f"supervisor error: {type(err).__name__}: {err}"
+        self.journal.finish(self.rec, state, reason)
 
-    def _recover(self) -> tuple[str, str]:
-        sup, rid = self.sup, self.rid
-        if not sup.robot_alive(rid):
-            return "failed", f"robot {rid} is not alive"
-        if not sup.wait_policy_server(sup.s.policy_wait_s):
-            return "failed", "no policy server is alive"
-        ckpt = self.doc.get("checkpoint")
-        if not ckpt:
-            return "failed", "no checkpoint: pass one or set the supervisor's default checkpoint"
-        lockstep = sup.wait_robot_clock(rid, 3.0) == ClockMode.LOCKSTEP
+    def _recover(self) -> Ending:
+        fleet, rid = self.fleet, self.rid
+        if not fleet.robot_alive(rid):
+            return FAILED, f"robot {rid} is not alive"
+        if not fleet.wait_policy_server(self.s.policy_wait_s):
+            return FAILED, "no policy server is alive"
+        if not self.rec.checkpoint:
+            return FAILED, "no checkpoint: pass one or set the supervisor's default checkpoint"
+        lockstep = fleet.wait_robot_clock(rid, 3.0) == ClockMode.LOCKSTEP
         self.drive = PolicyDrive(
-            sup.z, rid, ckpt, lockstep=lockstep, start_timeout_s=sup.s.start_timeout_s
+            self.z,
+            rid,
+            self.rec.checkpoint,
+            lockstep=lockstep,
+            start_timeout_s=self.s.start_timeout_s,
         )
         try:  # the detectors' kinematics: the robot's own description, not the simulator's
-            self.kinematics = RobotKinematics(RobotModel.fetch(sup.z, rid, timeout=10.0))
+            self.kinematics = RobotKinematics(RobotModel.fetch(self.z, rid, timeout=10.0))
         except Exception as err:  # noqa: BLE001 - no body, no stage detection
-            return "failed", f"no description from robot {rid}: {err}"
+            return FAILED, f"no description from robot {rid}: {err}"
         subs = self._subscribe()
         try:
-            stage = Stage(self.doc.get("from_stage", "pick"))
+            stage = self.rec.from_stage
             # a fresh recovery takes a free robot; one an operator hands over (from_stage,
             # a handback) takes it from the operator's bridge
             preempt = stage != Stage.PICK
@@ -98,16 +120,16 @@ class RecoveryRun:
                 try:
                     self.drive.start(preempt)
                 except DriveRefused as err:
-                    return "failed", str(err)
+                    return FAILED, str(err)
                 preempt = True
-                sup.set_state(self.doc, "running")
-                outcome = self._watch(subs, stage)
-                if outcome[0] != HANDBACK:
-                    return outcome
-                stage = outcome[1]
+                self.journal.set_state(self.rec, RecoveryState.RUNNING)
+                ending = self._watch(stage)
+                if not isinstance(ending, Stage):
+                    return ending
+                stage = ending  # handed back: the policy goes on from there
         finally:
-            for s in subs:
-                s.close()
+            for sub in subs:
+                sub.close()
 
     def _subscribe(self) -> list:
         def keep(name):
@@ -116,7 +138,7 @@ class RecoveryRun:
 
             return handler
 
-        z, rid = self.sup.z, self.rid
+        z, rid = self.z, self.rid
         self.joints = TypedSubscriber(z, keys.joints(rid), JointState, handler="queue", capacity=64)
         return [
             self.joints,
@@ -124,22 +146,22 @@ class RecoveryRun:
             TypedSubscriber(z, keys.cmd_joints(rid), JointCommand, keep("cmd")),
         ]
 
-    def _watch(self, subs, start: Stage = Stage.PICK) -> tuple:
-        sup = self.sup
-        tracker = StageTracker(sup.case_of(self.doc).limits, self.kinematics, start=start)
+    def _watch(self, start: Stage = Stage.PICK) -> Ending | Stage:
+        fleet = self.fleet
+        tracker = StageTracker(self.limits, self.kinematics, start=start)
         self.joints.drain()  # ticks from before this start are not this run's
         t0: int | None = None
         while True:
             if self.cancelled.is_set():
                 self.drive.stop()
-                return "cancelled", "cancelled by request"
-            if not sup.robot_alive(self.rid):
+                return CANCELLED, "cancelled by request"
+            if not fleet.robot_alive(self.rid):
                 self.drive.stop_policy()
-                return "failed", "robot went offline during the recovery"
+                return FAILED, "robot went offline during the recovery"
             stage = tracker.stage or Stage.PICK
-            if not sup.policy_server_alive():
+            if not fleet.policy_server_alive():
                 return self._escalate(stage, "policy server went offline", {})
-            ps = sup.policy_status(self.rid)
+            ps = fleet.policy_status(self.rid)
             if ps is not None and ps.stamp_ns >= self.drive.started_ns:  # not an earlier run's
                 if ps.state == PolicyState.ERROR or ps.invalid_outputs > 0:  # a fresh runner
                     return self._escalate(
@@ -161,28 +183,33 @@ class RecoveryRun:
             for ev in tracker.update(obs):
                 if ev.kind == "failed":
                     return self._escalate(ev.stage, ev.reason, ev.evidence, ev.t)
-                sup.stage_event(self.doc, ev)
+                self.journal.stage_event(self.rec, ev)
             if tracker.done:
                 self.drive.stop()
-                return "succeeded", "all stages confirmed"
+                return SUCCEEDED, "all stages confirmed"
 
     # ------------------------------------------------------------------ escalation
-    def _escalate(self, stage: Stage, why: str, evidence: dict, t: float | None = None) -> tuple:
-        """Hand over to an operator; (final state, reason), or (HANDBACK, stage)."""
-        sup = self.sup
-        if sup.policy_server_alive():
+    def _escalate(
+        self, stage: Stage, why: str, evidence: dict, t: float | None = None
+    ) -> Ending | Stage:
+        """Hand over to an operator: how the recovery ends, or the stage handed back at."""
+        fleet, journal, rec = self.fleet, self.journal, self.rec
+        if fleet.policy_server_alive():
             self.drive.stop_policy()
         self.drive.release()
         self.drive.hand_to_teleop()  # the robot holds position until the operator commands
         hid = f"h-{uuid.uuid4().hex[:10]}"
         responses = TypedSubscriber(
-            sup.z, keys.handover_response(self.rid), HandoverResponse, handler="queue"
+            self.z, keys.handover_response(self.rid), HandoverResponse, handler="queue"
+        )
+        requests = TypedPublisher(
+            self.z, keys.handover_request(self.rid), HandoverRequest, drop_when_congested=False
         )
         try:
-            sup.escalate(self.doc, stage, why, evidence, hid, t)
+            journal.escalated(rec, stage, why, evidence, hid, t)
             req = HandoverRequest(
                 handover_id=hid,
-                recovery_id=self.doc["id"],
+                recovery_id=rec.id,
                 robot_id=self.rid,
                 why=why[:1024],
                 stage=stage,
@@ -190,23 +217,23 @@ class RecoveryRun:
                     k: v for k, v in evidence.items() if isinstance(v, (int, float, str, bool))
                 },
             )
-            end = time.monotonic() + sup.s.handover_timeout_s
+            end = time.monotonic() + self.s.handover_timeout_s
             accepted = False
             holder = None  # the operator who accepted: only they may finish or hand back
             watched = False  # the accepting operator announced liveliness: notice it leaving
             last_put = 0.0
             while time.monotonic() < end:
                 if self.cancelled.is_set():
-                    return "cancelled", "cancelled during handover"
-                if not sup.robot_alive(self.rid):
-                    return "failed", "robot went offline during the handover"
-                if watched and not sup.watcher.is_alive("operator", self.rid):
+                    return CANCELLED, "cancelled during handover"
+                if not fleet.robot_alive(self.rid):
+                    return FAILED, "robot went offline during the handover"
+                if watched and not fleet.operator_alive(self.rid):
                     log.warning("operator of %s went away mid-handover; asking again", self.rid)
                     accepted = watched = False
                     holder = None
-                    sup.handover_reissued(self.doc)
-                if not accepted and time.monotonic() - last_put >= sup.s.handover_repeat_s:
-                    sup.pub_handover(self.rid).put(req)  # repeated: a request can be missed
+                    journal.handover_reissued(rec)
+                if not accepted and time.monotonic() - last_put >= self.s.handover_repeat_s:
+                    requests.put(req)  # repeated: a request can be missed
                     last_put = time.monotonic()
                 got = responses.recv(timeout=0.2)
                 if got is None or got[0].handover_id != hid:
@@ -217,24 +244,28 @@ class RecoveryRun:
                                 resp.operator, resp.status, hid, holder)  # fmt: skip
                     continue
                 if resp.status == HandoverStatus.DECLINED:
-                    return "failed", f"operator {resp.operator} declined the handover"
+                    return FAILED, f"operator {resp.operator} declined the handover"
                 if resp.status == HandoverStatus.ACCEPTED and not accepted:
                     accepted, holder = True, resp.operator
-                    watched = sup.watcher.is_alive("operator", self.rid)
-                    sup.handover_accepted(self.doc, resp.operator)
-                    end = time.monotonic() + sup.s.handover_timeout_s
+                    watched = fleet.operator_alive(self.rid)
+                    journal.handover_accepted(rec, resp.operator)
+                    end = time.monotonic() + self.s.handover_timeout_s
                 if resp.status == HandoverStatus.HANDBACK and accepted:
                     back = resp.stage or stage
-                    sup.handed_back(self.doc, back, resp.operator)
-                    return HANDBACK, back
+                    journal.handed_back(rec, back, resp.operator)
+                    return back
                 if resp.status == HandoverStatus.FINISHED:
                     if resp.outcome == Outcome.SUCCESS:
-                        return "resolved_by_operator", f"operator {resp.operator} finished it"
-                    return "failed", f"operator {resp.operator} could not finish ({resp.outcome})"
-            return "failed", "no operator finished the handover in time"
+                        return (
+                            RecoveryState.RESOLVED_BY_OPERATOR,
+                            f"operator {resp.operator} finished it",
+                        )
+                    return FAILED, f"operator {resp.operator} could not finish ({resp.outcome})"
+            return FAILED, "no operator finished the handover in time"
         finally:
             responses.close()
-            if sup.robot_alive(self.rid):
+            requests.close()
+            if fleet.robot_alive(self.rid):
                 # Handed over, so taken back: the robot holds with no owner, and a teleop
                 # bridge that never claims (compose) stops streaming to it.
                 self.drive.release(keys.teleop_client_id(self.rid))

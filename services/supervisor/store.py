@@ -1,18 +1,18 @@
 """Recovery records in SQLite: they survive supervisor restarts.
 
-One row per recovery; the document (timeline, events, escalation) is JSON. On start,
+One row per recovery; the record (timeline, events, escalation) is its JSON. On start,
 records a previous supervisor left active are marked `interrupted`.
 """
 
 from __future__ import annotations
 
-import json
 import sqlite3
 import threading
 import time
 from pathlib import Path
 
 from schemas import RecoveryState
+from schemas.rest import RecoveryRecord
 
 ACTIVE = tuple(s.value for s in RecoveryState if not s.terminal)
 
@@ -32,29 +32,28 @@ class RecoveryStore:
     def mark_interrupted(self) -> list[str]:
         """Active records of a previous run: interrupted (the robot was left holding)."""
         out = []
-        for doc in self.active():  # all of them, however many records came after
-            if doc["state"] in ACTIVE:
-                doc["state"] = RecoveryState.INTERRUPTED.value
-                doc["reason"] = "supervisor restarted during the recovery; the robot holds"
-                doc["updated_ns"] = time.time_ns()
-                self.save(doc)
-                out.append(doc["id"])
+        for rec in self.active():  # all of them, however many records came after
+            rec.state = RecoveryState.INTERRUPTED
+            rec.reason = "supervisor restarted during the recovery; the robot holds"
+            rec.updated_ns = time.time_ns()
+            self.save(rec)
+            out.append(rec.id)
         return out
 
-    def save(self, doc: dict) -> None:
+    def save(self, rec: RecoveryRecord) -> None:
         with self._lock:
             self._db.execute(
                 "INSERT INTO recoveries (id, robot_id, state, created_ns, doc) VALUES (?,?,?,?,?)"
                 " ON CONFLICT(id) DO UPDATE SET state=excluded.state, doc=excluded.doc",
-                (doc["id"], doc["robot_id"], doc["state"], doc["created_ns"], json.dumps(doc)),
+                (rec.id, rec.robot_id, rec.state.value, rec.created_ns, rec.model_dump_json()),
             )
 
-    def get(self, rid: str) -> dict | None:
+    def get(self, rid: str) -> RecoveryRecord | None:
         with self._lock:
             row = self._db.execute("SELECT doc FROM recoveries WHERE id=?", (rid,)).fetchone()
-        return json.loads(row[0]) if row else None
+        return RecoveryRecord.model_validate_json(row[0]) if row else None
 
-    def list(self, robot_id: str | None = None, limit: int = 100) -> list[dict]:
+    def list(self, robot_id: str | None = None, limit: int = 100) -> list[RecoveryRecord]:
         q = "SELECT doc FROM recoveries"
         args: tuple = ()
         if robot_id:
@@ -63,9 +62,9 @@ class RecoveryStore:
         q += " ORDER BY created_ns DESC LIMIT ?"
         with self._lock:
             rows = self._db.execute(q, (*args, limit)).fetchall()
-        return [json.loads(r[0]) for r in rows]
+        return [RecoveryRecord.model_validate_json(r[0]) for r in rows]
 
-    def active(self, robot_id: str | None = None) -> list[dict]:
+    def active(self, robot_id: str | None = None) -> list[RecoveryRecord]:
         """Records still pending, running or escalated, newest first, by the state column."""
         q = f"SELECT doc FROM recoveries WHERE state IN ({','.join('?' * len(ACTIVE))})"
         args: tuple = ACTIVE
@@ -74,9 +73,9 @@ class RecoveryStore:
             args = (*ACTIVE, robot_id)
         with self._lock:
             rows = self._db.execute(q + " ORDER BY created_ns DESC", args).fetchall()
-        return [json.loads(r[0]) for r in rows]
+        return [RecoveryRecord.model_validate_json(r[0]) for r in rows]
 
-    def active_for(self, robot_id: str) -> dict | None:
+    def active_for(self, robot_id: str) -> RecoveryRecord | None:
         found = self.active(robot_id)
         return found[0] if found else None
 

@@ -5,7 +5,6 @@ With --scripted, the scripted operator runs beside it on standby for handovers.
 
 from __future__ import annotations
 
-import signal
 import threading
 from typing import Annotated
 
@@ -15,9 +14,10 @@ from services.fabric.cli import (
     ConfigOpt,
     ConnectOpt,
     ListenOpt,
+    LogLevelOpt,
     ModeOpt,
     RobotIdOpt,
-    exit_within,
+    serve,
     setup_logging,
     zenoh_overrides,
 )
@@ -36,7 +36,7 @@ def main(
     listen: ListenOpt = None,
     mode: ModeOpt = None,
     config: ConfigOpt = None,
-    log_level: Annotated[str | None, typer.Option(help="debug, info, warning, error.")] = None,
+    log_level: LogLevelOpt = None,
 ) -> None:
     """Run the teleop bridge until SIGINT/SIGTERM."""
     from services.teleop.bridge import TeleopBridge
@@ -52,27 +52,14 @@ def main(
     )
     setup_logging(s.log_level)
     bridge = TeleopBridge(s)
-    op = None
-    if s.scripted:
-        from services.teleop.scripted import ScriptedOperator
+    if not s.scripted:
+        serve(bridge)
+        return
+    from services.teleop.scripted import ScriptedOperator
 
-        op = ScriptedOperator(s, bridge.z, bridge.robot)
-        threading.Thread(target=op.standby, daemon=True).start()
-
-    def stop(*_):
-        bridge.stop_event.set()
-        if op is not None:
-            op.stop_event.set()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, stop)
-    try:
-        bridge.run()
-    finally:
-        exit_within(10.0)  # a Zenoh close can hang when the router went first
-        if op is not None:
-            op.close()
-        bridge.close()
+    op = ScriptedOperator(s, bridge.z, bridge.robot)
+    threading.Thread(target=op.standby, daemon=True).start()
+    serve(bridge, op)
 
 
 if __name__ == "__main__":
