@@ -115,24 +115,24 @@ class McapFile:
         self.path = path
         self._file = open(path, "rb")
         try:
-            self._reader = make_reader(self._file)
+            self.reader = make_reader(self._file)  # for what the methods here do not cover
         except BaseException:
             self._file.close()
             raise
 
     def metadata(self) -> dict[str, dict[str, str]]:
-        return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+        return {m.name: dict(m.metadata) for m in self.reader.iter_metadata()}
 
     def attachment(self, name: str) -> bytes | None:
         """The data of the attachment called `name`, or None without one."""
-        for att in self._reader.iter_attachments():
+        for att in self.reader.iter_attachments():
             if att.name == name:
                 return att.data
         return None
 
     def messages(self) -> Iterator[Record]:
         """Messages in log-time order."""
-        for schema, channel, message in self._reader.iter_messages(log_time_order=True):
+        for schema, channel, message in self.reader.iter_messages(log_time_order=True):
             yield Record(
                 channel.topic,
                 schema.name if schema else "",
@@ -158,11 +158,6 @@ def read_messages(path: Path) -> Iterator[Record]:
 
 
 DESCRIPTION_ATTACHMENT = "robot_description.json"  # the robot's RobotDescription, as answered
-
-
-def read_attachment(path: Path, name: str) -> bytes | None:
-    with McapFile(path) as f:
-        return f.attachment(name)
 
 
 def read_metadata(path: Path) -> dict[str, dict[str, str]]:

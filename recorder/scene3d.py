@@ -173,12 +173,15 @@ def world_entities(truth: s.SimTruth, stamp_ns: int) -> list[f3.SceneEntity]:
 
 def add_3d(src: Path, dst: Path) -> dict[str, int]:
     """Copy `src` to `dst` with /tf, /scene and the robot description added (EpisodeError
-    when the episode's own description was tampered with)."""
+    when the episode's own description was tampered with; dst is then not written)."""
     with McapFile(src) as f:
         frames = RobotFrames(recorded_description(f))
+        return _copy_with_3d(f.reader, dst, frames)
+
+
+def _copy_with_3d(reader, dst: Path, frames: RobotFrames) -> dict[str, int]:
     counts = {"tf": 0, "scene": 0}
-    with open(src, "rb") as fin, open(dst, "xb") as fout:
-        reader = make_reader(fin)
+    with open(dst, "xb") as fout:
         w = Writer(fout, compression=CompressionType.ZSTD)
         w.start(profile="", library="pnr recorder foxglove")
         ids: dict[int, int] = {}

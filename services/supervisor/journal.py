@@ -19,8 +19,9 @@ from services.supervisor.store import RecoveryStore
 log = logging.getLogger(__name__)
 
 
-def _scalars(evidence: dict | None) -> dict:
-    """What an event carries of the evidence: its plain values."""
+def scalar_evidence(evidence: dict | None) -> dict:
+    """What a message (RecoveryEvent, HandoverRequest) carries of the evidence: its plain
+    values."""
     return {k: v for k, v in (evidence or {}).items() if isinstance(v, (int, float, str, bool))}
 
 
@@ -60,7 +61,7 @@ class RecoveryJournal:
             kind=kind,
             state=rec.state,
             stage=stage,
-            evidence=_scalars(evidence),
+            evidence=scalar_evidence(evidence),
             message=message[:1024],
         )
         with self.lock:

@@ -39,7 +39,7 @@ from services.policy_drive import DriveRefused, PolicyDrive
 from services.robot_model import RobotModel
 from services.stages import RobotKinematics, StageLimits, StageTracker, TickObservation
 from services.supervisor.fleet import FleetView
-from services.supervisor.journal import RecoveryJournal
+from services.supervisor.journal import RecoveryJournal, scalar_evidence
 from services.supervisor.settings import SupervisorSettings
 
 log = logging.getLogger(__name__)
@@ -213,9 +213,7 @@ class RecoveryRun:
                 robot_id=self.rid,
                 why=why[:1024],
                 stage=stage,
-                evidence={
-                    k: v for k, v in evidence.items() if isinstance(v, (int, float, str, bool))
-                },
+                evidence=scalar_evidence(evidence),
             )
             end = time.monotonic() + self.s.handover_timeout_s
             accepted = False
