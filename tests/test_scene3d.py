@@ -79,3 +79,17 @@ def test_an_episode_gets_tf_scene_and_description(tmp_path):
         HOME, 0).transforms}  # fmt: skip
     plot_3d(tmp_path / "ep.3d.mcap", tmp_path / "scene.png")  # drawn from /tf and /scene
     assert (tmp_path / "scene.png").stat().st_size > 10_000
+
+
+def test_a_tampered_description_is_refused_and_nothing_is_written(tmp_path):
+    import pytest
+
+    from recorder.align import EpisodeError
+    from services.robot_model import cached_description
+
+    desc = cached_description()
+    tampered = desc.model_copy(update={"finger_open": desc.finger_open + 0.01})  # same hash
+    src = write_episode(tmp_path / "ep.mcap", seconds=0.5, description=s.encode(tampered))
+    with pytest.raises(EpisodeError, match="sha256"):
+        add_3d(src, tmp_path / "ep.3d.mcap")
+    assert not (tmp_path / "ep.3d.mcap").exists()  # and a fixed run may write it later
