@@ -1,6 +1,6 @@
 """Policy server on CPU in realtime: command stream while inference runs, vs raw lerobot.
 
-    ./pnr py -m benchmarks.bench_policy [--preset small] [--seconds 20]
+    ./pnr py -m benchmarks.bench_policy [--preset small] [--seconds 20] [--runs 10]
 
 A checkpoint of the preset's model shape (trained 1 step on a synthetic dataset at
 the preset's image size: timing does not depend on the weights) drives a realtime
@@ -8,8 +8,11 @@ sim robot with both cameras through a router. Measured at a subscriber: command
 period p50/p99 and the longest gap, observation-to-command latency (JointState
 arrival to the arrival of the command answering that tick). The server's own
 inference latency (PolicyStatus) is compared with raw lerobot predict_action_chunk
-(+ its processors) on the same checkpoint in this process. Stage-detector cost per
-tick is timed on a recorded episode when --episode is given.
+(+ its processors) on the same checkpoint in this process. Before that, the server's
+own inference path (JPEG decode and resize, observation, processors, predict, checks)
+runs stage by stage in this process, alternated chunk by chunk with raw lerobot on
+the same tensors: the like-for-like ratio, with the machine's load the same for both.
+Stage-detector cost per tick is timed on a recorded episode when --episode is given.
 """
 
 from __future__ import annotations
@@ -111,6 +114,69 @@ def raw_predict(
     return np.array(out[warmup:])
 
 
+def camera_jpegs() -> dict[str, bytes]:
+    """A gripper frame (480x640) and a head panorama (480x1280) as the robot sends them:
+    a real scene through the render workers' own render_jpeg (q85)."""
+    import mujoco
+
+    from sim_robot.physics import GhostSim
+    from sim_robot.render import HEIGHT, STREAMS, WIDTH, render_jpeg
+    from sim_robot.scenario import generate
+
+    sim = GhostSim(generate(1, "trained"))
+    mujoco.mj_forward(sim.model, sim.data)
+    with mujoco.Renderer(sim.model, HEIGHT, WIDTH) as r:
+        return {stream: render_jpeg(r, sim.data, cams, 85) for stream, cams in STREAMS.items()}
+
+
+def server_path(ckpt: Path, n: int, threads: int = 2, warmup: int = 2) -> dict[str, np.ndarray]:
+    """The server's inference path (services.policy_server.checkpoint.LoadedPolicy) stage
+    by stage, alternated with raw lerobot on the same preprocessed-to-be tensors in this
+    process, so both meet the same machine load: ms per chunk for each stage."""
+    import torch
+
+    from services.policy_server.checkpoint import LoadedPolicy, Observation
+    from services.policy_server.chunks import check_chunk
+
+    torch.set_num_threads(threads)
+    pol = LoadedPolicy(ckpt, "cpu")
+    jpegs = camera_jpegs()
+    obs = Observation(tick=0, joints=[0.0] * 10, force=[0.0] * 3, torque=[0.0] * 3, images={})
+    raw_in = None
+    names = ("decode + observation", "preprocess", "predict_action_chunk", "postprocess",
+             "chunk checks", "server total", "raw lerobot")  # fmt: skip
+    out: dict[str, list[float]] = {k: [] for k in names}
+    lo, hi = np.full(10, -10.0), np.full(10, 10.0)
+    for i in range(n + warmup):
+        # new bytes objects: a new frame, so the decode cache misses as it does per chunk
+        obs.images = {c: bytes(bytearray(b)) for c, b in jpegs.items()}
+        t = [time.perf_counter()]
+        with torch.inference_mode():
+            batch = pol.batch(obs)
+            t.append(time.perf_counter())
+            pre = pol.pre(batch)
+            t.append(time.perf_counter())
+            actions = pol.policy.predict_action_chunk(pre)
+            t.append(time.perf_counter())
+            chunk = pol.post(actions)[0].detach().cpu().numpy().astype(float)
+            t.append(time.perf_counter())
+        check_chunk(chunk, chunk[0], 10.0, 0.05, lo, hi)
+        t.append(time.perf_counter())
+        if raw_in is None:
+            raw_in = {k: (v.clone() if hasattr(v, "clone") else v) for k, v in batch.items()}
+        r0 = time.perf_counter()
+        with torch.inference_mode():  # raw: lerobot alone on the same observation tensors
+            pol.post(pol.policy.predict_action_chunk(pol.pre(dict(raw_in))))
+        r1 = time.perf_counter()
+        if i < warmup:
+            continue
+        for k, a, b in zip(names[:5], t, t[1:], strict=False):
+            out[k].append((b - a) * 1e3)
+        out["server total"].append((t[-1] - t[0]) * 1e3)
+        out["raw lerobot"].append((r1 - r0) * 1e3)
+    return {k: np.array(v) for k, v in out.items()}
+
+
 def detector_cost(episode: Path) -> np.ndarray:
     from recorder.align import align, load_episode
     from recorder.labels import observations
@@ -127,16 +193,82 @@ def detector_cost(episode: Path) -> np.ndarray:
     return np.array(out)
 
 
+def realtime_run(z, ckpt: Path, seconds: float) -> dict:
+    """Start the checkpoint on the realtime robot, time its command stream, stop it."""
+    arrivals: dict[str, list[tuple[float, int | None]]] = {"js": [], "cmd": []}
+    lock = threading.Lock()
+
+    def on(kind):
+        def handler(msg, _key):
+            with lock:
+                arrivals[kind].append((time.monotonic(), msg.tick))
+
+        return handler
+
+    subs = [
+        TypedSubscriber(z, keys.joints(RID), s.JointState, on("js")),
+        TypedSubscriber(z, keys.cmd_joints(RID), s.JointCommand, on("cmd")),
+    ]
+    status = TypedSubscriber(z, keys.policy_status(RID), s.PolicyStatus, handler="latest")
+    claim = s.ControlRequest(action="claim", client_id=keys.policy_client_id(RID), source="policy")
+    assert query(z, keys.control(RID), claim, s.ControlReply, timeout=5).ok
+    rep = query(
+        z,
+        keys.policy_run(RID),
+        s.PolicyRunRequest(action="start", robot_id=RID, checkpoint=str(ckpt)),
+        s.PolicyRunReply,
+        timeout=60,
+    )
+    assert rep.ok, rep.reason
+    time.sleep(3.0)  # warm-up: first chunks, JIT paths
+    with lock:
+        arrivals["js"].clear()
+        arrivals["cmd"].clear()
+    time.sleep(seconds)
+    st = status.recv(timeout=3)[0]
+    query(z, keys.policy_run(RID), s.PolicyRunRequest(action="stop", robot_id=RID),
+          s.PolicyRunReply, timeout=10)  # fmt: skip
+    for sub in [*subs, status]:
+        sub.close()
+    with lock:
+        cmd = np.array([t for t, _ in arrivals["cmd"]])
+        js = {tick: t for t, tick in arrivals["js"]}
+        lat = np.array([t - js[tick] for t, tick in arrivals["cmd"] if tick in js]) * 1e3
+    period = np.diff(cmd) * 1e3
+    return {"period": period, "lat": lat, "status": st, "commands": len(cmd)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--preset", default="small", choices=list(PRESETS))
-    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--seconds", type=float, default=20.0, help="length of each realtime run")
+    ap.add_argument("--runs", type=int, default=1, help="realtime runs (spread across them)")
+    ap.add_argument("--chunks", type=int, default=30, help="chunks timed in the breakdown")
+    ap.add_argument("--checkpoint", type=Path, help="default: the preset's shape, 1 step")
     ap.add_argument("--episode", type=Path, help="a recorded episode for the detector timing")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench_policy_"))
     procs = []
     try:
-        ckpt = make_checkpoint(work, args.preset)
+        ckpt = args.checkpoint or make_checkpoint(work, args.preset)
+        size = PRESETS[args.preset].image_size
+        print(
+            f"machine: {platform.node()} {platform.machine()}, preset {args.preset} "
+            f"({size[0]}x{size[1]}), checkpoint {ckpt}"
+        )
+        # 1. the server's own path vs raw lerobot, alternated in this process
+        bd = server_path(ckpt, args.chunks)
+        print(f"\nInference path, {args.chunks} chunks alternated with raw lerobot (ms):")
+        print("| stage | p50 | p99 |\n|---|---|---|")
+        for k, v in bd.items():
+            print(f"| {k} | {np.percentile(v, 50):.2f} | {np.percentile(v, 99):.2f} |")
+        ratio = bd["server total"] / bd["raw lerobot"]
+        print(
+            f"server path / raw lerobot per chunk: p50 {np.percentile(ratio, 50):.3f}x, "
+            f"p99 {np.percentile(ratio, 99):.3f}x; of p50 totals "
+            f"{np.percentile(bd['server total'], 50) / np.percentile(bd['raw lerobot'], 50):.3f}x"
+        )
+        # 2. the server process on a realtime robot rendering both cameras
         router = f"tcp/127.0.0.1:{free_port()}"
         procs.append(spawn("-m", "deploy", "router", "--listen", router, ready="ready"))
         procs.append(
@@ -148,82 +280,33 @@ def main() -> None:
             spawn("-m", "services.policy_server", "--connect", router, ready="ready", timeout=90)
         )
         z = open_session(ZenohSettings(connect=[router]))
-        arrivals: dict[str, list[tuple[float, int | None]]] = {"js": [], "cmd": []}
-        lock = threading.Lock()
-
-        def on(kind):
-            def handler(msg, _key):
-                with lock:
-                    arrivals[kind].append((time.monotonic(), msg.tick))
-
-            return handler
-
-        subs = [
-            TypedSubscriber(z, keys.joints(RID), s.JointState, on("js")),
-            TypedSubscriber(z, keys.cmd_joints(RID), s.JointCommand, on("cmd")),
-        ]
-        status = TypedSubscriber(z, keys.policy_status(RID), s.PolicyStatus, handler="latest")
-        claim = s.ControlRequest(
-            action="claim", client_id=keys.policy_client_id(RID), source="policy"
-        )
-        assert query(z, keys.control(RID), claim, s.ControlReply, timeout=5).ok
-        rep = query(
-            z,
-            keys.policy_run(RID),
-            s.PolicyRunRequest(action="start", robot_id=RID, checkpoint=str(ckpt)),
-            s.PolicyRunReply,
-            timeout=60,
-        )
-        assert rep.ok, rep.reason
-        time.sleep(3.0)  # warm-up: first chunks, JIT paths
-        with lock:
-            arrivals["js"].clear()
-            arrivals["cmd"].clear()
-        time.sleep(args.seconds)
-        st = status.recv(timeout=3)[0]
-        query(
-            z,
-            keys.policy_run(RID),
-            s.PolicyRunRequest(action="stop", robot_id=RID),
-            s.PolicyRunReply,
-            timeout=10,
-        )
-        for sub in subs:
-            sub.close()
-        with lock:
-            cmd = np.array([t for t, _ in arrivals["cmd"]])
-            js = {tick: t for t, tick in arrivals["js"]}
-            lat = [t - js[tick] for t, tick in arrivals["cmd"] if tick in js]
-        period = np.diff(cmd) * 1e3
+        runs = [realtime_run(z, ckpt, args.seconds) for _ in range(args.runs)]
         raw = raw_predict(ckpt, 28)
+        print(f"\nRealtime, both cameras rendering: {args.runs} runs of {args.seconds:.0f} s")
+        print("| run | period p50 | p99 | longest gap | obs to cmd p50 | p99 | server "
+              "inference p50 | p99 | chunks | late ticks | invalid |")  # fmt: skip
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        for i, r in enumerate(runs, 1):
+            p, lat, st = r["period"], r["lat"], r["status"]
+            print(
+                f"| {i} | {np.percentile(p, 50):.1f} | {np.percentile(p, 99):.1f} | "
+                f"{p.max():.1f} | {np.percentile(lat, 50):.2f} | {np.percentile(lat, 99):.2f} | "
+                f"{st.latency_p50_ms:.1f} | {st.latency_p99_ms:.1f} | {st.chunks} | "
+                f"{st.late_ticks} | {st.invalid_outputs} |"
+            )
+        gaps = np.array([r["period"].max() for r in runs])
+        inf = np.array([r["status"].latency_p50_ms for r in runs])
         print(
-            f"machine: {platform.node()} {platform.machine()}, preset {args.preset} "
-            f"({PRESETS[args.preset].image_size[0]}x{PRESETS[args.preset].image_size[1]}), "
-            f"{args.seconds:.0f} s realtime with both cameras"
-        )
-        print("| measure | p50 | p99 | max |")
-        print("|---|---|---|---|")
-        print(
-            f"| command period (ms) | {np.percentile(period, 50):.1f} | "
-            f"{np.percentile(period, 99):.1f} | {period.max():.1f} |"
-        )
-        lat_ms = np.array(lat) * 1e3
-        print(
-            f"| observation to command (ms) | {np.percentile(lat_ms, 50):.2f} | "
-            f"{np.percentile(lat_ms, 99):.2f} | {lat_ms.max():.2f} |"
-        )
-        print(
-            f"| server inference per chunk (ms) | {st.latency_p50_ms:.1f} | "
-            f"{st.latency_p99_ms:.1f} | - |"
-        )
-        print(
-            f"| raw lerobot predict_action_chunk + processors (ms) | "
-            f"{np.percentile(raw, 50):.1f} | {np.percentile(raw, 99):.1f} | {raw.max():.1f} |"
+            f"longest command gap over the runs: min {gaps.min():.1f}, median "
+            f"{np.median(gaps):.1f}, max {gaps.max():.1f} ms; runs with a gap > 40 ms: "
+            f"{int((gaps > 40).sum())} of {len(runs)}"
         )
         print(
-            f"\ncommands {len(cmd)} in {args.seconds:.0f} s ({len(cmd) / args.seconds:.1f} Hz), "
-            f"chunks {st.chunks}, late ticks {st.late_ticks}, invalid {st.invalid_outputs}; "
-            f"server/raw inference p50 ratio {st.latency_p50_ms / np.percentile(raw, 50):.2f}"
+            f"server inference p50 over the runs: min {inf.min():.1f}, median "
+            f"{np.median(inf):.1f}, max {inf.max():.1f} ms; raw lerobot beside the robot "
+            f"(after the runs): p50 {np.percentile(raw, 50):.1f} ms, p99 "
+            f"{np.percentile(raw, 99):.1f}; ratio of medians "
+            f"{np.median(inf) / np.percentile(raw, 50):.2f}x"
         )
         if args.episode:
             us = detector_cost(args.episode)

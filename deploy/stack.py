@@ -68,13 +68,17 @@ def sim_service(
     cameras: bool = True,
     split: str | None = None,
     variation: str | None = None,
+    lockstep_images: str | None = None,
 ) -> Service:
-    """One simulated robot; split and variation left out keep the robot's defaults."""
+    """One simulated robot; split, variation and lockstep_images (all | wanted) left out
+    keep the robot's defaults."""
     args = ["--robot-id", rid, "--clock", clock, "--scenario", str(scenario)]
     if split is not None:
         args += ["--split", split]
     if variation is not None:
         args += ["--variation", variation]
+    if lockstep_images is not None:
+        args += ["--lockstep-images", lockstep_images]
     if not cameras:
         args.append("--no-cameras")
     return Service(f"sim_robot:{rid}", "sim_robot", tuple(args))
@@ -92,11 +96,16 @@ def teleop_service(rid: str, scripted: bool = False) -> Service:
     return Service(f"teleop:{rid}", "services.teleop", ("--robot-id", rid))
 
 
-def policy_service(checkpoint_roots: list[str] | None = None) -> Service:
-    """The policy server; `checkpoint_roots` narrows the folders it may load from."""
+def policy_service(
+    checkpoint_roots: list[str] | None = None, torch_threads: int | None = None
+) -> Service:
+    """The policy server; `checkpoint_roots` narrows the folders it may load from,
+    `torch_threads` sets its CPU threads per inference (default: the server's)."""
     env = {}
     if checkpoint_roots is not None:
         env["PNR_POLICY_CHECKPOINT_ROOTS"] = json.dumps(checkpoint_roots)
+    if torch_threads is not None:
+        env["PNR_POLICY_TORCH_THREADS"] = str(torch_threads)
     return Service("policy_server", "services.policy_server", env=env)
 
 

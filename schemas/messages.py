@@ -272,7 +272,11 @@ class JointCommand(Stamped):
     """robot/{rid}/cmd/joints, 50 Hz: absolute joint targets from the control owner.
 
     `sender` names the client that claimed control; the robot ignores everyone else.
-    In lockstep, `tick` is the control tick this command answers.
+    In lockstep, `tick` is the control tick this command answers, and `images_wanted`
+    False says the sender will not read the camera samples due before the next tick:
+    a sim robot started with `lockstep_images = "wanted"` then skips rendering them
+    (an evaluation's policy reads images only on the ticks it infers). Real robots and
+    realtime clocks ignore both.
     """
 
     SCHEMA_NAME: ClassVar[str] = "pnr.JointCommand"
@@ -281,6 +285,7 @@ class JointCommand(Stamped):
     source: CommandSource
     sender: Name
     tick: NonNegativeInt | None = None
+    images_wanted: bool = True
 
 
 class RobotStatus(Stamped):

@@ -35,6 +35,10 @@ def main(
     cameras: Annotated[
         bool | None, typer.Option("--cameras/--no-cameras", help="Render and publish cameras.")
     ] = None,
+    lockstep_images: Annotated[
+        str | None,
+        typer.Option(help="lockstep: render all camera samples, or only those the owner wants."),
+    ] = None,
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
     mode: ModeOpt = None,
@@ -53,6 +57,7 @@ def main(
         split=split,
         variation=variation,
         cameras=cameras,
+        lockstep_images=lockstep_images,
         log_level=log_level,
         **zenoh_overrides(connect, listen, mode),
     )

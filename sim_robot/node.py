@@ -4,7 +4,10 @@ Publishes joints 50 Hz, wrench 40 Hz, gripper camera 30 Hz, head panorama 10 Hz,
 status 1 Hz and on change, sim truth 10 Hz. Moves only on the control owner's
 JointCommands, through the safety gate; holds position when the owner is silent
 for longer than the watchdog. Two clocks: realtime (wall clock, stamps are wall
-time) and lockstep (a tick advances when the owner has answered it).
+time) and lockstep (a tick advances when the owner has answered it). In lockstep with
+lockstep_images "wanted" (evaluation), a camera sample is rendered only once the owner
+says it will read the next tick's images; what it then reads is the sample, stamp and
+image every-frame rendering would have given it.
 """
 
 from __future__ import annotations
@@ -98,6 +101,11 @@ class RobotNode:
         self._late_p99_ms: float | None = None
         self._status_dirty = True
         self._reset_requests: list[tuple[SimResetRequest, threading.Event, list]] = []
+        # lockstep_images "wanted": each stream's latest camera sample waits here until
+        # the owner's answer says it will read the images of the next tick
+        self.render_wanted_only = self.lockstep and settings.lockstep_images == "wanted"
+        self._images_wanted = True
+        self._pending: dict[str, tuple[int, np.ndarray]] = {}
 
         self.session = open_session(settings.zenoh)
         z = self.session
@@ -184,6 +192,7 @@ class RobotNode:
     def _new_schedules(self) -> None:
         self.sched = {name: Schedule(hz) for name, hz in RATES_HZ.items()}
         self.next_status_ns = 0
+        self._pending.clear()
 
     def stamp(self, sim_ns: int) -> int:
         return sim_ns if self.lockstep else self.epoch_ns + sim_ns
@@ -229,6 +238,7 @@ class RobotNode:
         with self._lock:
             cmd, owner = self.latest_cmd, self.owner
         fresh = False
+        self._images_wanted = True  # a tick nobody answered renders as usual
         if owner is not None and cmd is not None:
             if self.lockstep:
                 fresh = cmd.tick == self.tick
@@ -244,6 +254,7 @@ class RobotNode:
                 if verdict.clamped:
                     self._fault("clamped to joint limits")
                 goal = verdict.target
+                self._images_wanted = cmd.images_wanted
                 self.sim.set_targets(rate_limit(self.sim.targets, goal, TICK_S))
                 self.hold_target = None
                 self._set_mode(RobotMode.COMMANDED)
@@ -372,7 +383,15 @@ class RobotNode:
                 samples.append((t, self._truth_msg()))
             for stream, cam in self.cameras.items():
                 if self.sched[stream].due(t):
-                    samples.append((t, (cam, sim.data.qpos.copy())))
+                    if self.render_wanted_only:  # the latest sample, rendered if wanted
+                        self._pending[stream] = (t, sim.data.qpos.copy())
+                    else:
+                        samples.append((t, (cam, sim.data.qpos.copy())))
+        if self._pending and self._images_wanted:
+            # the same samples, stamps and images "all" would have published last
+            for stream, (t, qpos) in self._pending.items():
+                self.cameras[stream].submit(self.stamp(t), qpos)
+            self._pending.clear()
         for t, item in samples:
             self._sleep_until(t)
             if isinstance(item, Wrench):

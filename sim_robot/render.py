@@ -21,12 +21,30 @@ STREAMS = {
     "head": ("head_left", "head_right"),  # stitched side by side into one panorama
 }
 HEIGHT, WIDTH = 480, 640
+NO_EFFECTS = ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX")  # off: 7x cheaper
+
+
+def render_jpeg(renderer, data, cams: tuple[str, ...], quality: int) -> bytes | None:
+    """One stream's frame for `data`'s current kinematics: each camera rendered without
+    shadows, reflections or skybox, stitched side by side, JPEG-encoded (None if the
+    encoder refuses)."""
+    import cv2
+    import mujoco
+
+    frames = []
+    for cam in cams:
+        renderer.update_scene(data, cam)
+        for f in NO_EFFECTS:
+            renderer.scene.flags[getattr(mujoco.mjtRndFlag, f)] = 0
+        frames.append(renderer.render())
+    img = frames[0] if len(frames) == 1 else np.hstack(frames)
+    ok, buf = cv2.imencode(".jpg", img[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return buf.tobytes() if ok else None
 
 
 def _worker(conn, stream: str, xml: str, endpoint_cfg: dict, key: str, quality: int) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.nice(10)  # the physics/publishing process must win the CPU over rendering
-    import cv2
     import mujoco
 
     from schemas import CompressedImage
@@ -45,11 +63,6 @@ def _worker(conn, stream: str, xml: str, endpoint_cfg: dict, key: str, quality: 
         return model, data, renderer
 
     model, data, renderer = build(xml)
-    flags = (
-        mujoco.mjtRndFlag.mjRND_SHADOW,
-        mujoco.mjtRndFlag.mjRND_REFLECTION,
-        mujoco.mjtRndFlag.mjRND_SKYBOX,
-    )
     conn.send(("ready",))
     try:
         while True:
@@ -65,16 +78,9 @@ def _worker(conn, stream: str, xml: str, endpoint_cfg: dict, key: str, quality: 
             data.qpos[:] = qpos
             mujoco.mj_kinematics(model, data)
             mujoco.mj_camlight(model, data)
-            frames = []
-            for cam in cams:
-                renderer.update_scene(data, cam)
-                for f in flags:
-                    renderer.scene.flags[f] = 0
-                frames.append(renderer.render())
-            img = frames[0] if len(frames) == 1 else np.hstack(frames)
-            ok, buf = cv2.imencode(".jpg", img[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
-            if ok:
-                pub.put(CompressedImage.make(stamp_ns, f"{stream}_camera", buf.tobytes()))
+            jpeg = render_jpeg(renderer, data, cams, quality)
+            if jpeg is not None:
+                pub.put(CompressedImage.make(stamp_ns, f"{stream}_camera", jpeg))
             conn.send(("done", stamp_ns))
     except (EOFError, KeyboardInterrupt):
         pass

@@ -23,6 +23,11 @@ class SimRobotSettings(ProcessSettings):
     cameras: bool = True
     jpeg_quality: int = Field(85, ge=10, le=100)
     watchdog_s: float = Field(0.1, gt=0, description="hold when the owner is silent this long")
+    lockstep_images: Literal["all", "wanted"] = Field(
+        "all",
+        description="lockstep: render every camera sample (all), or only those the owner "
+        "says it will read (wanted: JointCommand.images_wanted; evaluation's setting)",
+    )
     lockstep_timeout_s: float = Field(
         1.0, gt=0, description="lockstep: wall time to wait for the owner's answer to a tick"
     )

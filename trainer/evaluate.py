@@ -20,6 +20,7 @@ lead-in the operator itself did not finish is kept, marked, and left out of the 
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -73,6 +74,13 @@ class EvalRequest:
     workers: int = 1  # sim robots running trials side by side (own stack only)
     from_stage: str | None = None  # press | place: the operator does the stages before it
     variation: str = "store"  # the scenes' store variation (sim_robot/variation.py), or none
+    # wanted: the robots render only the camera samples the policy reads (those of the
+    # ticks it infers on: the same images, fewer renders); all: every sample, as recorded
+    lockstep_images: str = "wanted"
+    # CPU threads per inference; None: the cores shared out among the workers' robots,
+    # whose inferences run at the same time (on 2 cores, 2 workers: one thread each,
+    # 0.22 against 0.30 CPU s a chunk with two; the chunk is bit for bit the same)
+    policy_threads: int | None = None
 
     def robot_ids(self) -> list[str]:
         if self.workers == 1:
@@ -184,6 +192,7 @@ def run_trial(
         for s in subs:
             s.close()
     result = judge.result
+    status = latest.get("policy")
     failure = result.failure or (f"policy stopped: {policy_error}" if policy_error else None)
     return {
         "seed": seed,
@@ -200,6 +209,8 @@ def run_trial(
         "escalation_stage": tracker.failure.stage.value if tracker.failure else None,
         "escalation_reason": tracker.failure.reason if tracker.failure else None,
         "detected": dict(tracker.confirmed),
+        "policy_chunks": status.chunks if status else None,  # as of its last status
+        "inference_p50_ms": status.latency_p50_ms if status else None,
         **(lead or {}),
     }
 
@@ -347,14 +358,16 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
     rids = req.robot_ids()
     ckpt_dir = Path(req.checkpoint).resolve()
     services = []
+    threads = req.policy_threads or max(1, (os.cpu_count() or 2) // req.workers)
     if req.connect is None:  # a stack of its own; its server serves only this checkpoint
         services.append(router_service(endpoint))
         for rid in rids:
             services.append(sim_service(rid, "lockstep", req.seed, split=req.split,
-                                        variation=req.variation))  # fmt: skip
+                                        variation=req.variation,
+                                        lockstep_images=req.lockstep_images))  # fmt: skip
             if req.from_stage:  # the lead-in's VR path: a teleop bridge per robot
                 services.append(teleop_service(rid))
-        services.append(policy_service([str(ckpt_dir)]))
+        services.append(policy_service([str(ckpt_dir)], torch_threads=threads))
     launcher = Launcher(services, log_dir, env=stack_env(services, endpoint), restart=False,
                         on_event=lambda name, text: log.debug("%s: %s", name, text))  # fmt: skip
     z = None
@@ -387,6 +400,8 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
         "from_stage": req.from_stage,
         "variation": req.variation,
         "workers": req.workers,
+        "lockstep_images": req.lockstep_images,
+        "policy_threads": threads if req.connect is None else None,
         "trials_resumed": sum(t["seed"] in (done or {}) for t in trials),
         "summary": summarize(trials),
         "trials": trials,

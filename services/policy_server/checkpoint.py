@@ -58,6 +58,15 @@ def content_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def warm_imports() -> None:
+    """Import lerobot's ACT policy and processors now: 20 s on a slow 2-core machine, 1.5 s
+    for the load itself, so a server that is up answers its first start within the
+    supervisor's start timeout instead of spending it on imports."""
+    from lerobot.policies.act.modeling_act import ACTPolicy  # noqa: F401
+    from lerobot.policies.act.processor_act import make_act_pre_post_processors  # noqa: F401
+    from lerobot.policies.factory import make_pre_post_processors  # noqa: F401
+
+
 def check_pipelines(path: Path) -> None:
     """Every processor step named by its lerobot registry name, none by a class path."""
     from lerobot.policies.act.processor_act import make_act_pre_post_processors  # noqa: F401

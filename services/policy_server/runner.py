@@ -60,11 +60,13 @@ class RobotRunner:
         self.latencies: deque[float] = deque(maxlen=200)
         self.chunks = self.commands_sent = self.late_ticks = self.invalid = 0
         self.tick_errors = 0
+        self.stale_images = 0  # lockstep inferences that ran on an older image
         self._invalid_run = 0
         self._lock = threading.Lock()
         self._joints: JointState | None = None
         self._wrench: Wrench | None = None
-        self._images: dict[str, bytes] = {}
+        self._images: dict[str, tuple[int, bytes]] = {}  # camera -> (stamp ns, JPEG)
+        self._image_arrived = threading.Condition(self._lock)
         self._last_target: np.ndarray | None = None
         self._infer_busy_since: float | None = None
         self._ticks: queue.Queue[JointState] = queue.Queue(maxsize=8)
@@ -90,8 +92,11 @@ class RobotRunner:
             TypedSubscriber(session, keys.wrench(rid), Wrench, self._on_wrench),
             TypedSubscriber(session, keys.status(rid), RobotStatus, self._on_status),
         ]
+        self._period_ns: dict[str, int] = {}
         for cam in policy.cameras:
             key = keys.camera_head(rid) if cam == "head" else keys.camera_gripper(rid)
+            hz = keys.topic_for_key(key, rid).rate_hz
+            self._period_ns[cam] = int(1e9 / hz)
             self.subs.append(
                 TypedSubscriber(
                     session, key, CompressedImage, lambda m, _k, c=cam: self._on_image(c, m)
@@ -131,7 +136,26 @@ class RobotRunner:
 
     def _on_image(self, cam: str, msg: CompressedImage) -> None:
         with self._lock:
-            self._images[cam] = msg.data
+            self._images[cam] = (msg.stamp_ns, msg.data)
+            self._image_arrived.notify_all()
+
+    def _await_images(self, stamp_ns: int, timeout_s: float = 2.0) -> None:
+        """Lockstep: wait until each camera's image is the latest sample due by this
+        tick (younger than one period of its stream). The robot published it before the
+        tick, but it travels on its own link and priority and may still be on its way."""
+
+        def stale() -> list[str]:
+            return [
+                c
+                for c, (t, _) in self._images.items()
+                if c in self._period_ns and t <= stamp_ns - self._period_ns[c]
+            ]
+
+        with self._image_arrived:
+            if not self._image_arrived.wait_for(lambda: not stale(), timeout_s):
+                self.stale_images += 1
+                log.warning("%s: images %s not the latest due at tick stamp %d", self.rid,
+                            stale(), stamp_ns)  # fmt: skip
 
     def _on_status(self, msg: RobotStatus, _key: str) -> None:
         if msg.clock == ClockMode.LOCKSTEP and not self.lockstep:
@@ -148,7 +172,7 @@ class RobotRunner:
                 joints=list(self._joints.position),
                 force=list(self._wrench.force),
                 torque=list(self._wrench.torque),
-                images=dict(self._images),
+                images={c: data for c, (_, data) in self._images.items()},
             )
 
     # ------------------------------------------------------------------ inference
@@ -235,6 +259,7 @@ class RobotRunner:
         """Command tick `js`; False once the runner is closed."""
         tick = js.tick if js.tick is not None else 0
         if self.lockstep and self._due(tick):
+            self._await_images(js.stamp_ns)
             self._infer(tick)
         with self._lock:
             action = self.schedule.action(tick)
@@ -249,6 +274,9 @@ class RobotRunner:
             source=CommandSource.POLICY,
             sender=self.sender,
             tick=js.tick,
+            # lockstep: the images are read only on the ticks inference runs, and whether
+            # the next tick is one is known now (nothing else adds chunks in between)
+            images_wanted=not self.lockstep or self._due(tick + 1),
         )
         with self._pub_lock:
             if self._closed:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from schemas import PolicyAction, PolicyRunReply, PolicyRunRequest, PolicyState, keys
 from services.fabric import TypedQueryable, declare_alive, open_session
-from services.policy_server.checkpoint import CheckpointError, LoadedPolicy, stamp
+from services.policy_server.checkpoint import CheckpointError, LoadedPolicy, stamp, warm_imports
 from services.policy_server.runner import RobotRunner
 from services.policy_server.settings import PolicyServerSettings
 
@@ -24,6 +24,7 @@ class PolicyServer:
         import torch
 
         torch.set_num_threads(settings.torch_threads)
+        warm_imports()  # before it is alive: its first start only loads the checkpoint
         self.s = settings
         self.session = open_session(settings.zenoh)
         self.token = declare_alive(self.session, "policy_server", settings.server_id)
