@@ -245,3 +245,30 @@ def test_a_second_sigterm_does_not_cut_the_clean_up_short():
     assert proc.stdout.readline().strip() == "cleaning"
     proc.send_signal(signal.SIGTERM)  # e.g. a second `kill` or docker stop's repeat
     assert proc.wait(10) == 130 and proc.stdout.read().strip() == "clean"
+
+
+def test_exit_within_ends_a_process_whose_clean_up_holds_the_gil():
+    """A Zenoh close can block in native code without releasing the GIL (zenoh-python
+    #434, #188): the deadline's timer thread then never runs, so the deadline must not
+    need the interpreter."""
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    code = (
+        "import ctypes\n"
+        "from services.fabric.cli import exit_within\n"
+        "exit_within(1.0)\n"
+        "print('blocking', flush=True)\n"
+        "ctypes.PyDLL(None).sleep(60)  # native, the GIL held throughout\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stdout.readline().strip() == "blocking"
+        proc.wait(15)  # 1 s deadline + the backstop's margin, not the 60 s sleep
+    finally:
+        proc.kill()
+    assert proc.returncode == -signal.SIGALRM

@@ -4,6 +4,7 @@ flags, logging, and running until SIGINT/SIGTERM."""
 from __future__ import annotations
 
 import logging
+import math
 import os
 import signal
 import threading
@@ -57,10 +58,15 @@ def exit_within(deadline_s: float = 5.0) -> None:
     """End the process `deadline_s` from now, whatever still runs. For a command's last
     clean-up, once its files are finished: a Zenoh close can hang when the router goes at
     the same moment (the command that started the stack was killed), and so can the
-    interpreter's exit, waiting on Zenoh's callback thread."""
+    interpreter's exit, waiting on Zenoh's callback thread. A close that blocks in native
+    code holding the GIL (zenoh-python #434, #188) keeps the timer thread from running,
+    so SIGALRM, whose default action needs no interpreter, ends it 2 s later."""
     hard = threading.Timer(deadline_s, os._exit, args=(0,))
     hard.daemon = True
     hard.start()
+    if threading.current_thread() is threading.main_thread():  # signal.signal's rule
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    signal.alarm(math.ceil(deadline_s) + 2)
 
 
 def raise_interrupt(signum: int, _frame=None) -> None:
