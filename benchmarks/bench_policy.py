@@ -210,6 +210,11 @@ def realtime_run(z, ckpt: Path, seconds: float) -> dict:
         TypedSubscriber(z, keys.cmd_joints(RID), s.JointCommand, on("cmd")),
     ]
     status = TypedSubscriber(z, keys.policy_status(RID), s.PolicyStatus, handler="latest")
+    late: list[float] = []  # the robot's own p99 lateness of its joint publication, 1 Hz
+    robot = TypedSubscriber(
+        z, keys.status(RID), s.RobotStatus,
+        lambda m, _k: m.loop_late_p99_ms is not None and late.append(m.loop_late_p99_ms),
+    )  # fmt: skip
     claim = s.ControlRequest(action="claim", client_id=keys.policy_client_id(RID), source="policy")
     assert query(z, keys.control(RID), claim, s.ControlReply, timeout=5).ok
     rep = query(
@@ -224,18 +229,33 @@ def realtime_run(z, ckpt: Path, seconds: float) -> dict:
     with lock:
         arrivals["js"].clear()
         arrivals["cmd"].clear()
+        late.clear()
     time.sleep(seconds)
     st = status.recv(timeout=3)[0]
     query(z, keys.policy_run(RID), s.PolicyRunRequest(action="stop", robot_id=RID),
           s.PolicyRunReply, timeout=10)  # fmt: skip
-    for sub in [*subs, status]:
+    for sub in [*subs, status, robot]:
         sub.close()
     with lock:
         cmd = np.array([t for t, _ in arrivals["cmd"]])
+        js_t = np.array([t for t, _ in arrivals["js"]])
         js = {tick: t for t, tick in arrivals["js"]}
         lat = np.array([t - js[tick] for t, tick in arrivals["cmd"] if tick in js]) * 1e3
     period = np.diff(cmd) * 1e3
-    return {"period": period, "lat": lat, "status": st, "commands": len(cmd)}
+    # Whose stall is a command gap: a command answers a joint state, so a gap in the
+    # joint states reaching this process (the robot's loop, the router, this process)
+    # shows as a command gap too; the rest is the policy server's.
+    js_period = np.diff(js_t) * 1e3
+    upstream = 0
+    for i in np.flatnonzero(period > 40):
+        t0, t1 = cmd[i], cmd[i + 1]
+        inside = (js_t[1:] > t0) & (js_t[:-1] < t1)
+        upstream += bool((js_period[inside] > 40).any())
+    return {
+        "period": period, "lat": lat, "status": st, "commands": len(cmd),
+        "js_period": js_period, "gaps": int((period > 40).sum()), "upstream": upstream,
+        "robot_late_p99": max(late, default=float("nan")),
+    }  # fmt: skip
 
 
 def main() -> None:
@@ -283,16 +303,20 @@ def main() -> None:
         runs = [realtime_run(z, ckpt, args.seconds) for _ in range(args.runs)]
         raw = raw_predict(ckpt, 28)
         print(f"\nRealtime, both cameras rendering: {args.runs} runs of {args.seconds:.0f} s")
-        print("| run | period p50 | p99 | longest gap | obs to cmd p50 | p99 | server "
-              "inference p50 | p99 | chunks | late ticks | invalid |")  # fmt: skip
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        print(
+            "| run | period p50 | p99 | longest gap | gaps > 40 ms (in the joint states too) "
+            "| longest joint-state gap | robot's lateness p99 (max) | obs to cmd p50 | p99 "
+            "| server inference p50 | p99 | chunks | late ticks | invalid |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for i, r in enumerate(runs, 1):
             p, lat, st = r["period"], r["lat"], r["status"]
             print(
                 f"| {i} | {np.percentile(p, 50):.1f} | {np.percentile(p, 99):.1f} | "
-                f"{p.max():.1f} | {np.percentile(lat, 50):.2f} | {np.percentile(lat, 99):.2f} | "
-                f"{st.latency_p50_ms:.1f} | {st.latency_p99_ms:.1f} | {st.chunks} | "
-                f"{st.late_ticks} | {st.invalid_outputs} |"
+                f"{p.max():.1f} | {r['gaps']} ({r['upstream']}) | {r['js_period'].max():.1f} | "
+                f"{r['robot_late_p99']:.1f} | {np.percentile(lat, 50):.2f} | "
+                f"{np.percentile(lat, 99):.2f} | {st.latency_p50_ms:.1f} | "
+                f"{st.latency_p99_ms:.1f} | {st.chunks} | {st.late_ticks} | {st.invalid_outputs} |"
             )
         gaps = np.array([r["period"].max() for r in runs])
         inf = np.array([r["status"].latency_p50_ms for r in runs])
