@@ -158,3 +158,22 @@ def test_checkpoints_load_from_the_roots_only_and_are_known_by_content(
         _run(session, action="stop")
     finally:
         stop(server)
+
+
+def test_gc_freeze_leaves_old_objects_out_and_the_watch_counts_long_pauses():
+    import gc
+
+    from services.policy_server import gc_pauses
+
+    kept = [[i] for i in range(10_000)]  # long-lived objects, as after the imports
+    gc_pauses.freeze()
+    try:
+        assert gc.get_freeze_count() >= len(kept)
+        watch = gc_pauses.PauseWatch(threshold_ms=0.0)
+        gc.collect()
+        watch.close()
+        assert watch.long_pauses == 1 and watch.longest_ms > 0
+        gc.collect()  # after close: not counted
+        assert watch.long_pauses == 1
+    finally:
+        gc.unfreeze()

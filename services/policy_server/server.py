@@ -12,6 +12,7 @@ from pathlib import Path
 
 from schemas import PolicyAction, PolicyRunReply, PolicyRunRequest, PolicyState, keys
 from services.fabric import TypedQueryable, declare_alive, open_session
+from services.policy_server import gc_pauses
 from services.policy_server.checkpoint import CheckpointError, LoadedPolicy, stamp, warm_imports
 from services.policy_server.runner import RobotRunner
 from services.policy_server.settings import PolicyServerSettings
@@ -25,6 +26,8 @@ class PolicyServer:
 
         torch.set_num_threads(settings.torch_threads)
         warm_imports()  # before it is alive: its first start only loads the checkpoint
+        gc_pauses.freeze()  # the imports' objects: a full collection of them stalls 0.3 s
+        self.gc_watch = gc_pauses.PauseWatch()
         self.s = settings
         self.session = open_session(settings.zenoh)
         self.token = declare_alive(self.session, "policy_server", settings.server_id)
@@ -51,6 +54,7 @@ class PolicyServer:
         cached = self.policies.get(path)
         if cached is None or cached.stamp != stamp(path):
             self.policies[path] = LoadedPolicy(path, self.s.device)
+            gc_pauses.freeze()  # the model's objects, likewise
             log.info("loaded %s (sha256 %s)", path, self.policies[path].sha256[:12])
         return self.policies[path]
 
