@@ -32,19 +32,7 @@ E2E_FIXTURES = {"router", "session", "checkpoint"}
 E2E_CALLS = ("spawn(", "subprocess.", "Launcher(", "collect(", "evaluate(")
 
 
-# The modules that take longest (CI's --durations), started first: with two workers
-# (--dist loadfile) a long module left to the end runs alone while the other core idles.
-# The rest follow in their usual order; xdist's own reorder (by test count) is off.
-LONG_MODULES = (
-    "test_flywheel.py", "test_trainer_eval.py", "test_deploy.py", "test_compose.py",
-    "test_recovery_e2e.py", "test_dataset_training.py", "test_teleop_recorder.py",
-    "test_trainer.py", "test_stage_replay.py", "test_convert.py", "test_console.py",
-)  # fmt: skip
-
-
 def pytest_collection_modifyitems(config, items) -> None:
-    first = {name: i for i, name in enumerate(LONG_MODULES)}
-    items.sort(key=lambda item: first.get(item.path.name, len(first)))  # stable
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
         defs = [d for ds in (info.name2fixturedefs.values() if info else ()) for d in ds]
