@@ -19,11 +19,20 @@ from services.supervisor.store import RecoveryStore
 from tests import synthetic_episode as syn
 
 
-def test_an_episode_file_is_never_overwritten(tmp_path, router):
+def test_an_episode_file_is_never_overwritten(tmp_path, router, monkeypatch):
+    import time
+
     from recorder.record import Recorder
     from recorder.settings import RecorderSettings
     from services.fabric import ZenohSettings
 
+    # both episodes in the same second of the file names, however loaded the machine is
+    real = time.strftime
+
+    def one_second(fmt: str, *args) -> str:
+        return "20261217-120000" if fmt == "%Y%m%d-%H%M%S" else real(fmt, *args)
+
+    monkeypatch.setattr(time, "strftime", one_second)
     path = tmp_path / "a.mcap"
     EpisodeWriter(path).finish()
     with pytest.raises(FileExistsError):
