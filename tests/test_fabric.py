@@ -221,12 +221,19 @@ def test_plain_zenoh_subscriber_can_decode_images(session):
     plain.undeclare()
 
 
-def test_a_second_sigterm_does_not_cut_the_clean_up_short():
+def _python(code: str):
+    """`python -c code` from the repo root, its stdout a text pipe."""
     import subprocess
     import sys
 
     from tests.conftest import ROOT
 
+    return subprocess.Popen(
+        [sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+
+
+def test_a_second_sigterm_does_not_cut_the_clean_up_short():
     code = (
         "import signal, sys, time\n"
         "from services.fabric.cli import raise_interrupt\n"
@@ -237,9 +244,7 @@ def test_a_second_sigterm_does_not_cut_the_clean_up_short():
         "    print('cleaning', flush=True); time.sleep(1.0); print('clean', flush=True)\n"
         "    sys.exit(130)\n"
     )
-    proc = subprocess.Popen(
-        [sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True
-    )
+    proc = _python(code)
     assert proc.stdout.readline().strip() == "ready"
     proc.send_signal(signal.SIGTERM)
     assert proc.stdout.readline().strip() == "cleaning"
@@ -251,11 +256,6 @@ def test_exit_within_ends_a_process_whose_clean_up_holds_the_gil():
     """A Zenoh close can block in native code without releasing the GIL (zenoh-python
     #434, #188): the deadline's timer thread then never runs, so the deadline must not
     need the interpreter."""
-    import subprocess
-    import sys
-
-    from tests.conftest import ROOT
-
     code = (
         "import ctypes\n"
         "from services.fabric.cli import exit_within\n"
@@ -263,9 +263,7 @@ def test_exit_within_ends_a_process_whose_clean_up_holds_the_gil():
         "print('blocking', flush=True)\n"
         "ctypes.PyDLL(None).sleep(60)  # native, the GIL held throughout\n"
     )
-    proc = subprocess.Popen(
-        [sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True
-    )
+    proc = _python(code)
     try:
         assert proc.stdout.readline().strip() == "blocking"
         proc.wait(15)  # 1 s deadline + the backstop's margin, not the 60 s sleep
