@@ -117,8 +117,14 @@ def test_scripted_teleop_episode_is_recorded_and_succeeds(router, session, tmp_p
     # one time base: the lockstep robot's sim-time stamps moved onto the Unix epoch
     assert int(ep["sim_time_offset_ns"]) > 10**18
     with open(files[0], "rb") as f:
-        skew = [abs(m.publish_time - m.log_time) for _, _, m in make_reader(f).iter_messages()]
-    assert max(skew) < 30 * 10**9, max(skew) / 1e9  # all within the episode, on one epoch
+        stamps = [(m.publish_time, m.log_time) for _, _, m in make_reader(f).iter_messages()]
+    pub, log = [p for p, _ in stamps], [lt for _, lt in stamps]
+    # On one epoch, a stamp and its arrival differ by no more than the episode lasted: the
+    # lockstep sim clock drifts from the wall clock as fast as the machine is slow (a loaded
+    # CI runner once drifted 40 s), but a wrong offset is decades off.
+    span = max(max(pub) - min(pub), max(log) - min(log))
+    skew = max(abs(p - lt) for p, lt in stamps)
+    assert skew <= span + 5 * 10**9, (skew / 1e9, span / 1e9)
     assert json.loads(ep["bottle_kinds"])[0] and ep["scenario_seed"] == "3"
     assert ep["software_version"] and ep["task"]
     # the recorded truth agrees with the operator: every stage reached
