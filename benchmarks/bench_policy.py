@@ -1,6 +1,7 @@
 """Policy server on CPU in realtime: command stream while inference runs, vs raw lerobot.
 
     ./pnr py -m benchmarks.bench_policy [--preset small] [--seconds 20] [--runs 10]
+        [--inference-nice 0,5]
 
 A checkpoint of the preset's model shape (trained 1 step on a synthetic dataset at
 the preset's image size: timing does not depend on the weights) drives a realtime
@@ -18,6 +19,7 @@ Stage-detector cost per tick is timed on a recorded episode when --episode is gi
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import shutil
 import subprocess
@@ -266,7 +268,13 @@ def main() -> None:
     ap.add_argument("--chunks", type=int, default=30, help="chunks timed in the breakdown")
     ap.add_argument("--checkpoint", type=Path, help="default: the preset's shape, 1 step")
     ap.add_argument("--episode", type=Path, help="a recorded episode for the detector timing")
+    ap.add_argument(
+        "--inference-nice",
+        default="5",
+        help="the server's inference_nice; a list (0,5) alternates the runs between them",
+    )
     args = ap.parse_args()
+    nices = [int(v) for v in args.inference_nice.split(",")]
     work = Path(tempfile.mkdtemp(prefix="bench_policy_"))
     procs = []
     try:
@@ -296,35 +304,47 @@ def main() -> None:
                 "-m", "sim_robot", "--connect", router, "--scenario", "1", ready="ready", timeout=90
             )
         )
-        procs.append(
-            spawn("-m", "services.policy_server", "--connect", router, ready="ready", timeout=90)
-        )
         z = open_session(ZenohSettings(connect=[router]))
-        runs = [realtime_run(z, ckpt, args.seconds) for _ in range(args.runs)]
+        runs, server, server_nice = [], None, None
+        for i in range(args.runs):
+            nice = nices[i % len(nices)]
+            if nice != server_nice:  # one server at a time answers the robot's policy key
+                if server is not None:
+                    stop(server)
+                os.environ["PNR_POLICY_INFERENCE_NICE"] = str(nice)
+                server = spawn("-m", "services.policy_server", "--connect", router,
+                               ready="ready", timeout=90)  # fmt: skip
+                server_nice = nice
+            runs.append({**realtime_run(z, ckpt, args.seconds), "nice": nice})
+        stop(server)
         raw = raw_predict(ckpt, 28)
         print(f"\nRealtime, both cameras rendering: {args.runs} runs of {args.seconds:.0f} s")
         print(
-            "| run | period p50 | p99 | longest gap | gaps > 40 ms (in the joint states too) "
+            "| run | inference nice | period p50 | p99 | longest gap "
+            "| gaps > 40 ms (in the joint states too) "
             "| longest joint-state gap | robot's lateness p99 (max) | obs to cmd p50 | p99 "
             "| server inference p50 | p99 | chunks | late ticks | invalid |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for i, r in enumerate(runs, 1):
             p, lat, st = r["period"], r["lat"], r["status"]
             print(
-                f"| {i} | {np.percentile(p, 50):.1f} | {np.percentile(p, 99):.1f} | "
+                f"| {i} | {r['nice']} | {np.percentile(p, 50):.1f} | {np.percentile(p, 99):.1f} | "
                 f"{p.max():.1f} | {r['gaps']} ({r['upstream']}) | {r['js_period'].max():.1f} | "
                 f"{r['robot_late_p99']:.1f} | {np.percentile(lat, 50):.2f} | "
                 f"{np.percentile(lat, 99):.2f} | {st.latency_p50_ms:.1f} | "
                 f"{st.latency_p99_ms:.1f} | {st.chunks} | {st.late_ticks} | {st.invalid_outputs} |"
             )
-        gaps = np.array([r["period"].max() for r in runs])
+        for nice in nices:
+            mine = [r for r in runs if r["nice"] == nice]
+            gaps = np.array([r["period"].max() for r in mine])
+            print(
+                f"inference nice {nice}: longest command gap over the runs: min "
+                f"{gaps.min():.1f}, median {np.median(gaps):.1f}, max {gaps.max():.1f} ms; runs "
+                f"with a gap > 40 ms: {int((gaps > 40).sum())} of {len(mine)}; gaps > 40 ms "
+                f"{sum(r['gaps'] for r in mine)} ({sum(r['upstream'] for r in mine)} upstream)"
+            )
         inf = np.array([r["status"].latency_p50_ms for r in runs])
-        print(
-            f"longest command gap over the runs: min {gaps.min():.1f}, median "
-            f"{np.median(gaps):.1f}, max {gaps.max():.1f} ms; runs with a gap > 40 ms: "
-            f"{int((gaps > 40).sum())} of {len(runs)}"
-        )
         print(
             f"server inference p50 over the runs: min {inf.min():.1f}, median "
             f"{np.median(inf):.1f}, max {inf.max():.1f} ms; raw lerobot beside the robot "

@@ -160,6 +160,38 @@ def test_checkpoints_load_from_the_roots_only_and_are_known_by_content(
         stop(server)
 
 
+def test_the_loaded_policy_acts_as_stock_lerobot_does(checkpoint):
+    """The server loads the model in the channels-last layout (faster convolutions on a
+    CPU); its chunk for an observation is stock lerobot's for the same tensors."""
+    import cv2
+    import torch
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from services.policy_server.checkpoint import LoadedPolicy, Observation
+
+    pol = LoadedPolicy(checkpoint, "cpu")
+    conv = next(m.weight for m in pol.policy.modules() if isinstance(m, torch.nn.Conv2d))
+    assert conv.is_contiguous(memory_format=torch.channels_last)
+    stock = ACTPolicy.from_pretrained(checkpoint).eval()
+    pre, post = make_pre_post_processors(stock.config, pretrained_path=str(checkpoint))
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        images = {
+            cam: cv2.imencode(".jpg", rng.integers(0, 256, (480, 640, 3), np.uint8))[1].tobytes()
+            for cam in pol.cameras
+        }
+        obs = Observation(tick=0, joints=rng.normal(0, 0.3, 10).tolist(),
+                          force=rng.normal(0, 5, 3).tolist(), torque=rng.normal(0, 1, 3).tolist(),
+                          images=images)  # fmt: skip
+        chunk, _ = pol.infer(obs)
+        batch = {k: (v.contiguous() if hasattr(v, "contiguous") else v)
+                 for k, v in pol.batch(obs).items()}  # fmt: skip
+        with torch.inference_mode():
+            want = post(stock.predict_action_chunk(pre(batch)))[0].numpy()
+        np.testing.assert_allclose(chunk, want, rtol=0, atol=1e-5 * max(1.0, np.abs(want).max()))
+
+
 def test_gc_freeze_leaves_old_objects_out_and_the_watch_counts_long_pauses():
     import gc
 
@@ -177,3 +209,36 @@ def test_gc_freeze_leaves_old_objects_out_and_the_watch_counts_long_pauses():
         assert watch.long_pauses == 1
     finally:
         gc.unfreeze()
+
+
+def test_the_inference_thread_and_its_torch_workers_run_nicer():
+    """Realtime inference yields the CPU to the control thread and the robot: the nice
+    value is per thread on Linux, and torch's workers started from it inherit it."""
+    import os
+    import threading
+
+    import torch
+
+    from services.policy_server.runner import lower_thread_priority
+
+    before = set(os.listdir("/proc/self/task"))
+    seen: dict[str, int] = {}
+
+    def infer():
+        lower_thread_priority(5)
+        seen["self"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        torch.set_num_threads(2)
+        x = torch.randn(1, 8, 64, 64)
+        for _ in range(3):  # an intra-op parallel region starts this thread's workers
+            torch.nn.functional.conv2d(x, torch.randn(8, 8, 3, 3)).sum()
+        for tid in set(os.listdir("/proc/self/task")) - before:
+            if int(tid) != threading.get_native_id():
+                seen[tid] = os.getpriority(os.PRIO_PROCESS, int(tid))
+
+    main = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    t = threading.Thread(target=infer)
+    t.start()
+    t.join()
+    assert seen.pop("self") == min(19, main + 5)
+    assert seen and all(v == min(19, main + 5) for v in seen.values()), seen
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == main  # only that thread

@@ -184,6 +184,42 @@ def test_operator_finishes_a_half_done_task_on_handover(router, session):
             stop(p)
 
 
+def test_operator_takes_over_from_an_arm_a_policy_left_stretched_out(router, session):
+    """A handover found the arm where a failing tiny policy left it (far out, high, fingers
+    half closed: the demo's CI failure). Opening the hand there and holding still let the
+    IK straighten the elbow, and the arm never came down to the bottle; the operator now
+    goes back to the ready pose first and finishes the task."""
+    from services.fabric import TypedPublisher
+
+    procs = start(router, cameras=False)
+    op = operator(session, router, seed=3)
+    policy = keys.policy_client_id(RID)
+    try:
+        ask = s.ControlRequest(action="claim", client_id=policy, source="policy")
+        assert query(session, keys.control(RID), ask, s.ControlReply, timeout=5).ok
+        pub = TypedPublisher(session, keys.cmd_joints(RID), s.JointCommand, express=True,
+                             drop_when_congested=False)  # fmt: skip
+        left = np.array([0.002, -0.01, 0.018, -0.004, 1.499, 0.006, 0.973, 0.016, 0.02, 0.02])
+        op.sub_joints.drain()
+        start_q, n = None, 100
+        for i in range(n + 25):  # 2 s there (lockstep: one command per tick), 0.5 s to settle
+            js = op._next_joints()
+            start_q = np.array(js.position) if start_q is None else start_q
+            q = start_q + (left - start_q) * min(1.0, (i + 1) / n)
+            pub.put(s.JointCommand(stamp_ns=js.stamp_ns, position=q.tolist(), tick=js.tick,
+                                   source=s.CommandSource.POLICY, sender=policy))  # fmt: skip
+        free = s.ControlRequest(action="release", client_id=policy)
+        assert query(session, keys.control(RID), free, s.ControlReply, timeout=5).ok
+        pub.close()
+        tool = op.ik.tool_pose(np.array(op._next_joints().position))[0]
+        assert tool[2] > 1.1 and tool[0] > 0.5, tool  # the pose the demo's handover found
+        assert op.episode() == s.Outcome.SUCCESS
+    finally:
+        op.close()
+        for p in procs:
+            stop(p)
+
+
 def test_teleop_commands_only_with_control(router, session):
     procs = start(router, clock="realtime", cameras=False)
     try:

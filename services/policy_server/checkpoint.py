@@ -110,6 +110,9 @@ class LoadedPolicy:
             self.policy = ACTPolicy.from_pretrained(path)
             self.policy.config.device = device
             self.policy.to(device)
+            if device == "cpu":  # oneDNN's convolutions run 1.2x faster in this layout, with
+                # bit-identical outputs (tests/test_policy_server.py); CUDA as lerobot loads it
+                self.policy.to(memory_format=torch.channels_last)
             self.policy.eval()
             self.pre, self.post = make_pre_post_processors(
                 self.policy.config,

@@ -11,6 +11,7 @@ for the tick's answer), so results do not depend on inference speed.
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 import time
@@ -38,6 +39,20 @@ from services.policy_server.settings import PolicyServerSettings
 from services.robot_model import RobotModel
 
 log = logging.getLogger(__name__)
+
+
+def lower_thread_priority(delta: int) -> None:
+    """Make the calling thread `delta` nicer (Linux keeps a nice value per thread, and the
+    torch/OpenMP workers this thread starts inherit it). Raising niceness needs no
+    privilege, so this works in a container too; elsewhere it is a no-op."""
+    if delta <= 0 or not hasattr(os, "setpriority"):
+        return
+    tid = threading.get_native_id()
+    try:
+        now = os.getpriority(os.PRIO_PROCESS, tid)
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, now + delta))
+    except OSError as err:
+        log.warning("inference thread keeps its priority: %s", err)
 
 
 class RobotRunner:
@@ -219,6 +234,7 @@ class RobotRunner:
         )
 
     def _inference_loop(self) -> None:
+        lower_thread_priority(self.s.inference_nice)
         while self.robot is None:  # no chunk before the limits are known
             if self._stop.wait(0.05) or self.state != PolicyState.RUNNING:
                 return

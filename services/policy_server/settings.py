@@ -15,6 +15,15 @@ class PolicyServerSettings(ProcessSettings):
     device: str | None = Field(None, description="torch device (default: cuda if present)")
     torch_threads: int = Field(2, ge=1, description="CPU threads for inference")
     replan_ticks: int = Field(10, ge=1, description="a new chunk at most every N ticks")
+    inference_nice: int = Field(
+        5,
+        ge=0,
+        le=19,
+        description="realtime: how much nicer than the process the inference thread (and "
+        "the torch threads it starts) runs, so the 50 Hz control thread and the robot win "
+        "the CPU; a chunk is due every replan_ticks and lasts chunk_size ticks, so it has "
+        "the slack",
+    )
     ensemble_coeff: float = Field(
         0.01, ge=0, description="temporal ensembling weight exp(-k*i), i=0 the oldest chunk"
     )

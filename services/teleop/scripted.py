@@ -121,6 +121,10 @@ class ScriptedOperator:
                 f[(c.a, c.b)] += c.normal_force
         return all(v > 1.0 for v in f.values())
 
+    def ready_position(self) -> np.ndarray:
+        """The tool's position in the robot's home pose: where a pick starts from."""
+        return self.ik.tool_pose(self.ik.robot.home)[0]
+
     # ------------------------------------------------------------------ motion primitives
     def _move(self, hand: Hand, goal, yaw: float, duration: float, trigger=None):
         """Smoothly move the hand to goal/yaw over `duration` seconds of robot time."""
@@ -153,9 +157,15 @@ class ScriptedOperator:
         if start_at == "pick":
             if hand.trigger > 0.1 or hand.pos[2] < TABLE_Z + 0.15:  # free the hand first
                 yield from self._move(hand, hand.pos, hand.yaw, 0.5, trigger=0.0)
-                up = hand.pos.copy()
-                up[2] = max(up[2], TABLE_Z + 0.25)
-                yield from self._move(hand, up, hand.yaw, 1.0 * sp)
+                if hand.pos[2] < TABLE_Z + 0.25:
+                    up = hand.pos.copy()
+                    up[2] = TABLE_Z + 0.25
+                    yield from self._move(hand, up, hand.yaw, 1.0 * sp)
+                # then back where the arm is at ease, as an operator taking over does: a
+                # hand held still, pointing down, far out and high (where a failing policy
+                # may leave it) lets the IK straighten the elbow, and from there it cannot
+                # reach down to the bottle (tests/test_teleop_recorder.py)
+                yield from self._move(hand, self.ready_position(), 0.0, 1.0 * sp)
             truth = self.truth()
             bottle = self._bottle(truth)
             axis = _axis(bottle.quaternion)

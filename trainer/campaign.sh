@@ -1,0 +1,87 @@
+#!/usr/bin/env bash
+# The issue-16/17 experiment end to end on one machine, resumable: run it again after any
+# interruption (a kill, a reboot, a new session on the same disk) and it continues where
+# it stopped, losing at most one collection chunk, one checkpoint interval or one trial.
+#
+#   nice -n 19 trainer/campaign.sh            # everything, in order
+#   EPISODES=100 STEPS=4000 trainer/campaign.sh  # a smaller run
+#
+# Steps: collect EPISODES scripted episodes (trained split, store variation, seeds from 0,
+# in chunks of CHUNK, each chunk its own folder so a half-done one is redone whole);
+# convert them to both layouts; train FTACT and ACT (small preset) with --resume; then the
+# paired evaluations: from Press (issue 16's first measurement), whole PnR on trained and
+# untrained bottles; then the tables. Logs: runs/campaign/*.log.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+EPISODES=${EPISODES:-400}
+CHUNK=${CHUNK:-20}
+STEPS=${STEPS:-10000}
+TRIALS=${TRIALS:-100}
+EP=data/campaign/episodes
+LOG=runs/campaign
+mkdir -p "$EP" "$LOG"
+py() { ./pnr py "$@"; }
+say() { echo "[campaign $(date -u +%H:%M:%S)] $*" | tee -a "$LOG/campaign.log"; }
+
+for ((first = 0; first < EPISODES; first += CHUNK)); do
+    dir=$(printf '%s/chunk_%06d' "$EP" "$first")
+    [[ -f $dir/.done ]] && continue
+    rm -rf "$dir"
+    n=$((EPISODES - first < CHUNK ? EPISODES - first : CHUNK))
+    say "collect seeds $first..$((first + n - 1))"
+    py -m recorder collect --episodes "$n" --seed "$first" --split trained --out "$dir" \
+        >>"$LOG/collect.log" 2>&1
+    touch "$dir/.done"
+done
+
+for layout in ftact act; do
+    ds=data/campaign/ds_$layout
+    if [[ ! -f $ds/.done ]]; then
+        say "convert $layout"
+        py -m recorder convert "$EP"/chunk_*/*.mcap --out "$ds" --layout "$layout" \
+            --image-size 96x128 >>"$LOG/convert_$layout.log" 2>&1
+        touch "$ds/.done"
+    fi
+done
+
+step_of() {
+    local f=$1/checkpoints/last/training_state/training_step.json
+    if [[ -f $f ]]; then python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['step'])" "$f"; else echo 0; fi
+}
+for variant in ftact act; do
+    out=runs/campaign/$variant
+    done_steps=$(step_of "$out")
+    ((done_steps >= STEPS)) && continue
+    if ((done_steps == 0)); then
+        rm -rf "$out"  # killed before its first checkpoint: nothing to resume
+        say "train $variant from scratch ($STEPS steps)"
+        py -m trainer train --dataset "data/campaign/ds_$variant" --variant "$variant" \
+            --preset small --steps "$STEPS" --out "$out" >>"$LOG/train_$variant.log" 2>&1
+    else
+        say "train $variant: resume at step $done_steps"
+        py -m trainer train --dataset "data/campaign/ds_$variant" --variant "$variant" \
+            --preset small --steps "$STEPS" --out "$out" --resume >>"$LOG/train_$variant.log" 2>&1
+    fi
+done
+
+FT=runs/campaign/ftact/checkpoints/last/pretrained_model
+ACT=runs/campaign/act/checkpoints/last/pretrained_model
+EVALS=runs/campaign/evals
+mkdir -p "$EVALS"
+evaluate() {  # name, then eval's own options
+    local name=$1 out=$EVALS/$1.json
+    shift
+    [[ -f $out ]] && return 0
+    say "eval $name"
+    local resume=()
+    [[ -f $out.partial.jsonl ]] && resume=(--resume)
+    py -m trainer eval --checkpoint "$FT" --compare "$ACT" --trials "$TRIALS" --workers 2 \
+        --out "$out" "${resume[@]}" "$@" >>"$LOG/eval_$name.log" 2>&1
+}
+evaluate from_press --from-stage press --split trained
+evaluate trained --split trained
+evaluate untrained --split untrained
+say "table"
+py -m trainer table --evals "$EVALS" --out runs/campaign/RESULTS.md >>"$LOG/table.log" 2>&1
+say "done"
