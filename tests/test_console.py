@@ -253,12 +253,16 @@ def test_an_operator_drives_the_arm_and_records_a_session(console_stack, session
 
     first = sorted(episodes.glob("*.mcap"))[0]  # a console session converts like any other
     # On this 2-core VM the realtime robot skips camera frames while the console, bridge
-    # and recorder share the cores (counted in RobotStatus.*_frames_skipped; the head
-    # camera lost up to 460 ms at a time in 8 runs on 2026-12-16, against the converter's
-    # default 250 ms). What this test checks is the console's path into a dataset.
+    # and recorder share the cores (counted in RobotStatus.*_frames_skipped): its render
+    # workers run 10 nicer than physics, so the other test worker's training or eval
+    # starves them. The head camera lost up to 460 ms at a time in 8 runs alone on
+    # 2026-12-16 and 1760 ms under CI's two workers on 2026-12-17, against the converter's
+    # default 250 ms. What this test checks is the console's path into a dataset, so the
+    # tolerance is one the machine cannot miss (the gap tests are the converter's own).
     report = convert([first], ConvertOptions(out=tmp_path / "ds", image_size=(48, 64),
-                                             max_gap_ms=1500, progress=False))  # fmt: skip
+                                             max_gap_ms=10_000, progress=False))  # fmt: skip
     assert len(report.converted) == 1, report.results
+    assert report.converted[0].frames > 0
 
 
 def test_a_handover_goes_to_the_one_operator_who_accepts_it(router, tmp_path, checkpoint,
