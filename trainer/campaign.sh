@@ -45,24 +45,23 @@ for layout in ftact act; do
     fi
 done
 
-step_of() {
-    local f=$1/checkpoints/last/training_state/training_step.json
-    if [[ -f $f ]]; then python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['step'])" "$f"; else echo 0; fi
+step_of() {  # the step of a run's newest checkpoint (0: none yet)
+    py -c "import sys; from pathlib import Path; from trainer.train import last_step; print(last_step(Path(sys.argv[1])))" "$1"
 }
 for variant in ftact act; do
     out=runs/campaign/$variant
     done_steps=$(step_of "$out")
     ((done_steps >= STEPS)) && continue
+    resume=()
     if ((done_steps == 0)); then
         rm -rf "$out"  # killed before its first checkpoint: nothing to resume
         say "train $variant from scratch ($STEPS steps)"
-        py -m trainer train --dataset "data/campaign/ds_$variant" --variant "$variant" \
-            --preset small --steps "$STEPS" --out "$out" >>"$LOG/train_$variant.log" 2>&1
     else
+        resume=(--resume)
         say "train $variant: resume at step $done_steps"
-        py -m trainer train --dataset "data/campaign/ds_$variant" --variant "$variant" \
-            --preset small --steps "$STEPS" --out "$out" --resume >>"$LOG/train_$variant.log" 2>&1
     fi
+    py -m trainer train --dataset "data/campaign/ds_$variant" --variant "$variant" \
+        --preset small --steps "$STEPS" --out "$out" "${resume[@]}" >>"$LOG/train_$variant.log" 2>&1
 done
 
 FT=runs/campaign/ftact/checkpoints/last/pretrained_model
