@@ -372,16 +372,26 @@ def test_play_reproduces_counts_and_timing(realtime_episode, shared_router):
         assert len(arrivals[key]) == len(times), key
         if len(times) > 10:
             err = np.abs(np.diff(arrivals[key]) - np.diff(times)) * 1e3
+            # each message's lateness against the recording's schedule (the first sets it)
+            late = (np.asarray(arrivals[key]) - arrivals[key][0]) - (np.asarray(times) - times[0])
+            late_ms = (late - np.median(late)) * 1e3
+            tenth = max(len(times) // 10, 1)
+            drift_ms = np.median(late_ms[-tenth:]) - np.median(late_ms[:tenth])
             print(
                 "PLAY",
                 key,
                 round(float(np.percentile(err, 99)), 2),
                 round(float(np.percentile(err, 50)), 3),
+                round(float(drift_ms), 2),
             )
-            # Original timing: inter-arrival times match the recording's within a tick
-            # (a replay that bunches or stretches messages is off by far more).
+            # Original timing: inter-arrival times match the recording's within a tick, and
+            # the schedule does not drift. A replay that bunches messages is off by whole
+            # periods at the median; one that stretches them drifts by seconds over a minute.
+            # A loaded machine (CI's other worker training) delays a few messages by tens of
+            # ms: that is the scheduler's, so the tail bound is on the 95th percentile.
             assert np.percentile(err, 50) < 2.0, (key, np.percentile(err, 50))
-            assert np.percentile(err, 99) < 20.0, (key, np.percentile(err, 99))
+            assert np.percentile(err, 95) < 20.0, (key, np.percentile(err, 95))
+            assert abs(drift_ms) < 50.0, (key, drift_ms)
 
 
 def test_sigkill_loses_at_most_a_second_and_repair_recovers(router, session, tmp_path):

@@ -7,6 +7,8 @@ joint-space configuration, not a trajectory.
 
 from __future__ import annotations
 
+import copy
+
 import mink
 import numpy as np
 
@@ -14,6 +16,12 @@ from schemas import ARM_JOINTS
 from services.robot_model.model import RobotModel
 
 ARM = ARM_JOINTS  # the fingers are not IK's business
+POSTURE_COST = 1e-3  # pull toward the home posture, against the tool task's 1.0
+ELBOW = "arm_4"
+# IK keeps this much elbow bend (rad): a straight arm is singular, and a hand held still far
+# out let the weak posture pull stretch the elbow into a pose the IK could not leave
+# (benchmarks.bench_ik). The robot's own range (-0.2 rad) is unchanged for policies.
+ELBOW_BEND_MIN = 0.5
 
 
 def down_rotation(yaw: float) -> np.ndarray:
@@ -24,7 +32,12 @@ def down_rotation(yaw: float) -> np.ndarray:
 
 
 class ToolIK:
-    def __init__(self, robot: RobotModel | None = None) -> None:
+    def __init__(
+        self,
+        robot: RobotModel | None = None,
+        posture_cost: float = POSTURE_COST,
+        elbow_bend_min: float | None = ELBOW_BEND_MIN,
+    ) -> None:
         self.robot = robot or RobotModel.cached()
         self.model = self.robot.model
         self.tool = self.robot.desc.tool_frame
@@ -32,8 +45,13 @@ class ToolIK:
         self.task = mink.FrameTask(
             self.tool, "site", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-3
         )
-        self.posture = mink.PostureTask(self.model, cost=1e-3)
-        self.limits = [mink.ConfigurationLimit(self.model)]
+        self.posture = mink.PostureTask(self.model, cost=posture_cost)
+        limited = self.model
+        if elbow_bend_min is not None:  # a tighter range for the IK only
+            limited = copy.copy(self.model)
+            rng = limited.jnt_range[limited.joint(ELBOW).id]
+            rng[0] = max(rng[0], elbow_bend_min)
+        self.limits = [mink.ConfigurationLimit(limited)]
 
     def tool_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tool position and rotation matrix for joint vector q."""

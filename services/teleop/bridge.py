@@ -85,6 +85,27 @@ def limit_rotation(r_from: np.ndarray, r_to: np.ndarray, max_angle: float) -> np
     return m.reshape(3, 3) @ r_from
 
 
+def follow_tick(
+    ik: ToolIK,
+    q: np.ndarray,
+    position: np.ndarray,
+    rotation: np.ndarray,
+    max_speed: float,
+    max_turn: float,
+) -> np.ndarray:
+    """One control tick of the tool following a hand pose: the goal limited to a safe tool
+    speed and turn rate, IK from the last command, joint steps within velocity limits."""
+    dt = CONTROL_PERIOD_S
+    p_now, r_now = ik.tool_pose(q)
+    step = position - p_now
+    dist = float(np.linalg.norm(step))
+    p_goal = position if dist <= max_speed * dt else p_now + step * (max_speed * dt / dist)
+    r_goal = limit_rotation(r_now, rotation, max_turn * dt)
+    q_ik = ik.solve(q, p_goal, r_goal, iterations=15)
+    vmax = ik.robot.vmax  # joint velocity limits, rail too
+    return q + np.clip(q_ik - q, -vmax * dt, vmax * dt)
+
+
 class TeleopBridge:
     def __init__(self, settings: TeleopSettings):
         self.s = settings
@@ -105,7 +126,7 @@ class TeleopBridge:
         z = self.z = open_session(settings.zenoh)
         # the robot's body from the robot itself (robot/{rid}/description), as on hardware
         self.robot = RobotModel.fetch(z, self.rid, timeout=settings.description_timeout_s)
-        self.ik = ToolIK(self.robot)
+        self.ik = ToolIK(self.robot, elbow_bend_min=settings.ik_elbow_bend_min)
         self.pub_cmd = TypedPublisher(
             z,
             keys.cmd_joints(self.rid),
@@ -268,19 +289,14 @@ class TeleopBridge:
         vr = self._vr_for(js)
         q = q_cmd.copy()
         if vr is not None and vr.buttons.engage:
-            dt = CONTROL_PERIOD_S
-            p_now, r_now = self.ik.tool_pose(q)
-            p_goal = np.array(vr.pose.position)
-            step = p_goal - p_now
-            dist = float(np.linalg.norm(step))
-            if dist > self.s.max_tool_speed * dt:
-                p_goal = p_now + step * (self.s.max_tool_speed * dt / dist)
-            r_goal = limit_rotation(
-                r_now, quat_to_matrix(vr.pose.orientation), self.s.max_tool_turn * dt
+            q = follow_tick(
+                self.ik,
+                q,
+                np.array(vr.pose.position),
+                quat_to_matrix(vr.pose.orientation),
+                self.s.max_tool_speed,
+                self.s.max_tool_turn,
             )
-            q_ik = self.ik.solve(q, p_goal, r_goal, iterations=15)
-            vmax = self.robot.vmax  # joint velocity limits, rail too
-            q = q + np.clip(q_ik - q, -vmax * dt, vmax * dt)
         if vr is not None:
             q[8:] = self.robot.finger_open * (1.0 - vr.trigger)
         self.q_cmd = q

@@ -9,6 +9,7 @@ from pydantic_settings import SettingsConfigDict
 
 from schemas import DEFAULT_TASK, keys
 from services.fabric.settings import ProcessSettings
+from services.robot_model.ik import ELBOW_BEND_MIN
 
 
 class TeleopSettings(ProcessSettings):
@@ -22,6 +23,11 @@ class TeleopSettings(ProcessSettings):
     task: str = DEFAULT_TASK
     max_tool_speed: float = Field(0.6, gt=0, description="m/s the tool may follow the VR hand")
     max_tool_turn: float = Field(2.5, gt=0, description="rad/s the tool may turn")
+    ik_elbow_bend_min: float = Field(
+        ELBOW_BEND_MIN,
+        description="rad of elbow bend the IK keeps, away from the straight-arm singularity "
+        "(the joint's own -0.2 turns it off; benchmarks.bench_ik)",
+    )
     vr_timeout_s: float = Field(0.3, gt=0, description="realtime: VR input older than this holds")
     lockstep_vr_wait_s: float = Field(0.5, gt=0, description="lockstep: wait for the tick's VR")
     release_on_stop: bool = True
