@@ -174,6 +174,13 @@ def collect(
             "per scenario (sim_robot/variation.py); none: the nominal scenes of earlier data."
         ),
     ] = "store",
+    resume: Annotated[
+        bool,
+        typer.Option(
+            help="Keep the whole episodes --out already holds of these seeds and record only "
+            "the rest (unfinished files move to OUT/unfinished)."
+        ),
+    ] = False,
 ) -> None:
     """Run N scripted episodes against the simulated robot with the recorder on."""
     from recorder.collect import collect as do_collect
@@ -196,11 +203,13 @@ def collect(
             connect,
             mistake=mistake,
             variation=variation,
+            resume=resume,
         )
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
     except KeyboardInterrupt:
         typer.echo(f"recorder collect: interrupted; the finished episodes are in {out}")
+        exit_within(10.0)  # its stack is stopped and its files are closed: nothing to lose
         raise typer.Exit(130) from None
     print_summary(results)
 

@@ -43,6 +43,36 @@ class EpisodeResult:
     file: str | None
 
 
+FINISHED = "teleop session stopped"  # the recorder's stop reason for a whole episode
+
+
+def finished_seeds(out: Path, split: str, first: int, episodes: int) -> set[int]:
+    """The scenario seeds of [first, first + episodes) that `out` already holds a whole
+    episode of. Files there that are not (an episode the recorder closed when it was
+    stopped, or one without a summary: a killed recorder) move to out/unfinished, where
+    `recorder repair` can still read them, so a rerun records those seeds again."""
+    from recorder.mcap_io import read_metadata
+
+    done: set[int] = set()
+    for path in sorted(out.glob("*.mcap")):
+        try:
+            meta = read_metadata(path).get("episode", {})
+            seed = int(meta["scenario_seed"])
+            whole = meta.get("stop_reason") == FINISHED and meta.get("scenario_split") == split
+        except Exception:  # noqa: BLE001 - no summary or no episode record: not whole
+            seed, whole = None, False
+        if seed is not None and not first <= seed < first + episodes:
+            continue  # another collection's: not ours to judge
+        if whole and seed not in done:
+            done.add(seed)
+            continue
+        (out / "unfinished").mkdir(exist_ok=True)
+        path.rename(out / "unfinished" / path.name)
+        why = "a second episode of its seed" if whole else "not a whole episode"
+        log.warning("%s is %s: moved to %s/unfinished", path.name, why, out)
+    return done
+
+
 def collect(
     episodes: int,
     split: str,
@@ -54,6 +84,7 @@ def collect(
     robot_id: str = "ghost-01",
     mistake: str | None = None,
     variation: str = "store",
+    resume: bool = False,
 ) -> list[EpisodeResult]:
     from services.teleop.operator_hand import MISTAKES, Style
     from services.teleop.scripted import ScriptedOperator
@@ -62,16 +93,21 @@ def collect(
     if mistake is not None and mistake not in MISTAKES:
         raise ValueError(f"mistake must be one of {', '.join(MISTAKES)}, not {mistake!r}")
     out.mkdir(parents=True, exist_ok=True)
+    done = finished_seeds(out, split, seed, episodes) if resume else set()
+    todo = [seed + i for i in range(episodes) if seed + i not in done]
+    if not todo:
+        return []
     log_dir = out / "logs"
     log_dir.mkdir(exist_ok=True)
     endpoint = connect or f"tcp/127.0.0.1:{free_port()}"
     console = Console(stderr=True)
     services = [recorder_service(robot_id, out)]
     if connect is None:  # a stack of its own: router, robot and VR bridge too
-        sim = sim_service(robot_id, clock, seed, cameras, split=split, variation=variation)
+        sim = sim_service(robot_id, clock, todo[0], cameras, split=split, variation=variation)
         services = [router_service(endpoint), sim, teleop_service(robot_id), *services]
     launcher = Launcher(services, log_dir, env=stack_env(services, endpoint), restart=False,
                         on_event=lambda name, text: log.debug("%s: %s", name, text))  # fmt: skip
+    z = watcher = op = None
     try:
         launcher.start(ready_timeout_s=90)
         z = open_session(ZenohSettings(connect=[endpoint]))
@@ -95,14 +131,14 @@ def collect(
             TimeElapsedColumn(),
             console=console,
         ) as bar:
-            task = bar.add_task(split, total=episodes)
-            for i in range(episodes):
+            task = bar.add_task(split, total=len(todo))
+            for i, scenario in enumerate(todo):
                 t0 = time.monotonic()
                 before = set(out.glob("*.mcap"))
                 reply = query(
                     z,
                     keys.sim_reset(robot_id),
-                    s.SimResetRequest(seed=seed + i, split=split, variation=variation),
+                    s.SimResetRequest(seed=scenario, split=split, variation=variation),
                     s.SimResetReply,
                     timeout=60,
                 )
@@ -110,7 +146,7 @@ def collect(
                     raise RuntimeError(f"sim reset failed: {reply.reason}")
                 time.sleep(0.3)
                 try:
-                    op.reseed(seed + i)  # the operator's style belongs to the scenario
+                    op.reseed(scenario)  # the operator's style belongs to the scenario
                     style = Style.draw(op.rng)
                     if mistake is not None:
                         style = dataclasses.replace(style, mistake=mistake)
@@ -121,7 +157,7 @@ def collect(
                 new = sorted(set(out.glob("*.mcap")) - before)
                 results.append(
                     EpisodeResult(
-                        i, seed + i, outcome, time.monotonic() - t0, str(new[-1]) if new else None
+                        i, scenario, outcome, time.monotonic() - t0, str(new[-1]) if new else None
                     )
                 )
                 bar.update(
@@ -130,11 +166,11 @@ def collect(
                     description=f"{split}: {sum(r.outcome == 'success' for r in results)}"
                     f" ok / {len(results)}",
                 )
-        op.close()
-        watcher.close()
-        z.close()
         return results
-    finally:
+    finally:  # an interrupt too: a session left open can hang the interpreter's exit
+        for part in (op, watcher, z):
+            if part is not None:
+                part.close()
         launcher.stop()
 
 

@@ -496,3 +496,37 @@ def test_the_demonstrator_releases_on_the_load_transfer_wherever_the_table_is(tm
     table_step = rows[17]["table_z"] - rows[10]["table_z"]
     hand_step = rows[17]["release_tool_z"] - rows[10]["release_tool_z"]
     assert table_step > 0.025 and abs(hand_step - table_step) < 0.012, (table_step, hand_step)
+
+
+def test_an_interrupted_collection_resumes_with_the_seeds_it_lacks(tmp_path):
+    """`recorder collect` stopped mid-episode (SIGTERM: a campaign paused for CI) exits
+    promptly, leaving whole episodes and one the recorder closed early; a SIGKILLed one
+    leaves a file without a summary. With --resume the rerun keeps the whole ones, moves
+    the others aside (still there for `recorder repair`) and records only the seeds it
+    lacks. (The interrupted CLI used to hang at exit with its Zenoh session open.)"""
+    from recorder.collect import collect
+    from recorder.mcap_io import read_metadata
+
+    argv = [sys.executable, "-m", "recorder", "collect", "--episodes", "3", "--seed", "30",
+            "--no-cameras", "--out", str(tmp_path)]  # fmt: skip
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 240
+        while len(list(tmp_path.glob("*.mcap"))) < 2:  # the second episode has begun
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read()
+            time.sleep(0.2)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 130
+    finally:
+        proc.kill()
+    first = sorted(tmp_path.glob("*.mcap"))[0]
+    killed = tmp_path / "ghost-01_killed.mcap"  # what a SIGKILLed recorder leaves
+    killed.write_bytes(first.read_bytes()[: first.stat().st_size // 2])
+    again = collect(3, "trained", tmp_path, seed=30, cameras=False, resume=True)
+    assert [r.seed for r in again] == [31, 32]
+    assert len(list((tmp_path / "unfinished").glob("*.mcap"))) == 2 and not killed.exists()
+    files = tmp_path.glob("*.mcap")
+    seeds = sorted(int(read_metadata(p)["episode"]["scenario_seed"]) for p in files)
+    assert seeds == [30, 31, 32] and first.exists()
+    assert collect(3, "trained", tmp_path, seed=30, cameras=False, resume=True) == []

@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # The issue-16/17 experiment end to end on one machine, resumable: run it again after any
 # interruption (a kill, a reboot, a new session on the same disk) and it continues where
-# it stopped, losing at most one collection chunk, one checkpoint interval or one trial.
+# it stopped, losing at most one episode, one checkpoint interval or one trial.
 #
 #   nice -n 19 trainer/campaign.sh            # everything, in order
 #   EPISODES=100 STEPS=4000 trainer/campaign.sh  # a smaller run
 #
 # Steps: collect EPISODES scripted episodes (trained split, store variation, seeds from 0,
-# in chunks of CHUNK, each chunk its own folder so a half-done one is redone whole);
+# in chunks of CHUNK, each its own folder; a half-done one resumes with the seeds it lacks);
 # convert them to both layouts; train FTACT and ACT (small preset) with --resume; then the
 # paired evaluations: from Press (issue 16's first measurement), whole PnR on trained and
 # untrained bottles; then the tables. Logs: runs/campaign/*.log.
@@ -27,11 +27,10 @@ say() { echo "[campaign $(date -u +%H:%M:%S)] $*" | tee -a "$LOG/campaign.log"; 
 for ((first = 0; first < EPISODES; first += CHUNK)); do
     dir=$(printf '%s/chunk_%06d' "$EP" "$first")
     [[ -f $dir/.done ]] && continue
-    rm -rf "$dir"
     n=$((EPISODES - first < CHUNK ? EPISODES - first : CHUNK))
     say "collect seeds $first..$((first + n - 1))"
     py -m recorder collect --episodes "$n" --seed "$first" --split trained --out "$dir" \
-        >>"$LOG/collect.log" 2>&1
+        --resume >>"$LOG/collect.log" 2>&1
     touch "$dir/.done"
 done
 
