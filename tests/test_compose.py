@@ -240,6 +240,7 @@ def _secured(zport: int, port: int, env: dict, secrets_dir: Path, data: Path):
 MARK = 0.123  # joint targets no policy or operator would send
 
 
+@pytest.mark.timeout(600)  # 150-290 s on CI's two workers: the default 300 s is for hangs
 def test_compose_services_recover_on_the_secured_router(secured_stack):
     base, token, session, data = secured_stack
     with pytest.raises(Exception, match="(?i)unable to connect|connect"):

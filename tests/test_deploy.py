@@ -143,6 +143,7 @@ def test_deploy_up_restarts_a_killed_robot_and_stops_on_ctrl_c(tmp_path):
             proc.wait()
 
 
+@pytest.mark.timeout(600)  # 150-290 s on CI's two workers: the default 300 s is for hangs
 @pytest.mark.slow
 def test_demo_from_nothing_makes_a_checkpoint_and_recovers(tmp_path):
     """The README's main job, on a machine without a trained checkpoint."""

@@ -98,6 +98,7 @@ def wait_state(base: str, rid: str, states, timeout: float) -> dict:
     raise AssertionError(f"{rid} never reached {states}: {doc}")
 
 
+@pytest.mark.timeout(600)  # its stack's start-up counts too: 160 s on CI's two workers
 def test_tiny_policy_fails_a_stage_and_the_operator_finishes(stack, session):
     base, _ = stack
     truth = TypedSubscriber(

@@ -37,6 +37,7 @@ def ftact_dataset(tmp_path_factory):
     return out
 
 
+@pytest.mark.timeout(600)  # 150-290 s on CI's two workers: the default 300 s is for hangs
 def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
     out = tmp_path / "run"
     proc = _train(
