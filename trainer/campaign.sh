@@ -17,6 +17,7 @@ cd "$(dirname "$0")/.."
 EPISODES=${EPISODES:-400}
 CHUNK=${CHUNK:-20}
 STEPS=${STEPS:-10000}
+SAVE_FREQ=${SAVE_FREQ:-500}  # about 30 min of fp32 training on 2 cores: what a kill loses
 TRIALS=${TRIALS:-100}
 EP=data/campaign/episodes
 LOG=runs/campaign
@@ -60,7 +61,8 @@ for variant in ftact act; do
         say "train $variant: resume at step $done_steps"
     fi
     py -m trainer train --dataset "data/campaign/ds_$variant" --variant "$variant" \
-        --preset small --steps "$STEPS" --out "$out" "${resume[@]}" >>"$LOG/train_$variant.log" 2>&1
+        --preset small --steps "$STEPS" --save-freq "$SAVE_FREQ" --out "$out" "${resume[@]}" \
+        >>"$LOG/train_$variant.log" 2>&1
 done
 
 FT=runs/campaign/ftact/checkpoints/last/pretrained_model
