@@ -29,13 +29,12 @@ import numpy as np
 from schemas import CONTROL_PERIOD_S
 from services.robot_model import RobotModel, ToolIK, down_rotation
 from services.teleop.bridge import follow_tick
+from services.teleop.bridge import rotation_angle as rot_err
+from services.teleop.settings import TeleopSettings
 
 POS_TOL, ROT_TOL = 0.005, 0.03
+# where a failing tiny policy left the arm in the demo's CI run: far out, high, elbow bent
 STRETCHED = np.array([0.002, -0.01, 0.018, -0.004, 1.499, 0.006, 0.973, 0.016, 0.02, 0.02])
-
-
-def rot_err(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.arccos(np.clip((np.trace(a @ b.T) - 1) / 2, -1.0, 1.0)))
 
 
 def workspace_pose(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -80,7 +79,7 @@ def drive(ik: ToolIK, q, plan, args) -> tuple[np.ndarray, float | None, list]:
     return q, reached_at, trace
 
 
-def trials(kind: str, n: int, seed: int, robot: RobotModel) -> list:
+def trials(kind: str, n: int, seed: int, robot: RobotModel, args) -> list:
     """(start q, plan) per trial; the same for every cost."""
     rng = np.random.default_rng(seed)
     ik = ToolIK(robot, elbow_bend_min=None)
@@ -97,7 +96,7 @@ def trials(kind: str, n: int, seed: int, robot: RobotModel) -> list:
             q0 = robot.home.copy()
             pos, rot = hand_pose(rng, robot)
             for _ in range(200):
-                q0 = follow_tick(ik, q0, pos, rot, 0.6, 2.5)
+                q0 = follow_tick(ik, q0, pos, rot, args.max_speed, args.max_turn)
         else:
             q0 = robot.home.copy()
             for j, name in enumerate(robot.joint_names[:8]):
@@ -118,8 +117,9 @@ def main() -> None:
     )
     ap.add_argument("--kinds", default="workspace,anywhere,stretched")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--max-speed", type=float, default=0.6, help="the bridge's max_tool_speed")
-    ap.add_argument("--max-turn", type=float, default=2.5, help="the bridge's max_tool_turn")
+    bridge = TeleopSettings()
+    ap.add_argument("--max-speed", type=float, default=bridge.max_tool_speed, help="m/s")
+    ap.add_argument("--max-turn", type=float, default=bridge.max_tool_turn, help="rad/s")
     args = ap.parse_args()
     robot = RobotModel.cached()
     configs = []
@@ -134,7 +134,7 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|")
     for kind in args.kinds.split(","):
-        cases = trials(kind, args.trials, args.seed, robot)
+        cases = trials(kind, args.trials, args.seed, robot, args)
         for cost, bend in configs:
             ik = ToolIK(robot, posture_cost=cost, elbow_bend_min=bend)
             times, pos_err, ang_err, creep = [], [], [], []

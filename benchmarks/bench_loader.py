@@ -27,11 +27,10 @@ def main() -> None:
     ap.add_argument("--chunk", type=int, default=50, help="action chunk (the small preset: 50)")
     args = ap.parse_args()
     import torch
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
     torch.set_num_threads(1)
-    probe = LeRobotDataset("local/pnr", root=args.dataset)
-    fps = probe.meta.fps
+    fps = LeRobotDatasetMetadata("local/pnr", root=args.dataset).fps
     deltas = {"action": [i / fps for i in range(args.chunk)]}
     ds = LeRobotDataset("local/pnr", root=args.dataset, delta_timestamps=deltas)
     idx = [int(i) for i in np.random.default_rng(0).integers(0, len(ds), args.samples)]

@@ -6,14 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from benchmarks.bench_ik import STRETCHED  # where a failing tiny policy left the arm
 from schemas import CONTROL_PERIOD_S
 from services.robot_model import RobotModel, ToolIK, down_rotation
 from services.teleop.bridge import follow_tick
+from services.teleop.bridge import rotation_angle as angle
 from services.teleop.settings import TeleopSettings
 
 SPEED, TURN = TeleopSettings().max_tool_speed, TeleopSettings().max_tool_turn
-# where a failing tiny policy left the arm in the demo's CI run: far out, high, elbow bent
-STRETCHED = np.array([0.002, -0.01, 0.018, -0.004, 1.499, 0.006, 0.973, 0.016, 0.02, 0.02])
 
 
 def follow(ik, q, pos, rot, seconds):
@@ -22,10 +22,6 @@ def follow(ik, q, pos, rot, seconds):
         q = follow_tick(ik, q, pos, rot, SPEED, TURN)
         path.append(ik.tool_pose(q))
     return q, path
-
-
-def angle(a, b):
-    return float(np.arccos(np.clip((np.trace(a @ b.T) - 1) / 2, -1.0, 1.0)))
 
 
 def test_a_hand_held_pointing_down_far_out_does_not_lock_the_elbow_straight():

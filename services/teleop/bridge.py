@@ -66,10 +66,15 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     return q
 
 
+def rotation_angle(r_a: np.ndarray, r_b: np.ndarray) -> float:
+    """The angle (radians) of the rotation that takes r_b to r_a."""
+    return float(np.arccos(np.clip((np.trace(r_a @ r_b.T) - 1) / 2, -1.0, 1.0)))
+
+
 def limit_rotation(r_from: np.ndarray, r_to: np.ndarray, max_angle: float) -> np.ndarray:
     """Rotate from r_from toward r_to by at most max_angle (radians)."""
     delta = r_to @ r_from.T
-    angle = float(np.arccos(np.clip((np.trace(delta) - 1) / 2, -1.0, 1.0)))
+    angle = rotation_angle(r_to, r_from)
     if angle <= max_angle or angle < 1e-9:
         return r_to
     import mujoco
