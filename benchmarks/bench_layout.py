@@ -1,6 +1,7 @@
 """predict_action_chunk on a CPU by memory layout and batch, alternated in one process.
 
     ./pnr py -m benchmarks.bench_layout [--preset small] [--threads 1] [--chunks 25]
+    ./pnr py -m benchmarks.bench_layout --backward [--threads 2] [--batch 32]
 
 Why the policy server loads CPU checkpoints channels-last: the same small-preset
 checkpoint (1 training step; timing does not depend on the weights) four ways on the
@@ -10,6 +11,11 @@ already channels-last strided), with contiguous NCHW inputs (as lerobot's datalo
 gives them), with channels-last weights (what `LoadedPolicy` does now), and a batch of
 two observations (what batching two evaluation workers' inferences would give, per
 observation). Also the largest difference between the layouts' chunks.
+
+`--backward`: what the layout would give training instead, the small preset's backbone
+(ResNet18 to layer4, as lerobot's ACT uses it) forward and backward over a batch's
+images (two cameras, 96x128), NCHW against channels-last weights with NCHW and with
+channels-last inputs, alternated.
 """
 
 from __future__ import annotations
@@ -29,7 +35,11 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--chunks", type=int, default=25, help="timed chunks per way")
     ap.add_argument("--checkpoint", type=Path, help="default: the preset's shape, 1 step")
+    ap.add_argument("--backward", action="store_true", help="time training's backbone instead")
+    ap.add_argument("--batch", type=int, default=32, help="--backward: samples per batch")
     args = ap.parse_args()
+    if args.backward:
+        return backward(args)
     import torch
 
     from benchmarks.bench_policy import camera_jpegs, make_checkpoint
@@ -70,6 +80,40 @@ def main() -> None:
         p50 = np.percentile(v, 50)
         print(f"| {name} | {p50:.1f} | {np.percentile(v, 90):.1f} | {p50 / ref:.2f}x |")
     print(f"largest difference between the NCHW and channels-last chunks: {diff:.2e}")
+
+
+def backward(args) -> None:
+    import torch
+    import torchvision
+
+    torch.set_num_threads(args.threads)
+
+    def backbone():
+        torch.manual_seed(0)
+        return torch.nn.Sequential(*list(torchvision.models.resnet18().children())[:-2])
+
+    nchw, cl = backbone(), backbone().to(memory_format=torch.channels_last)
+    x = torch.randn(2 * args.batch, 3, 96, 128)  # two cameras per sample
+    ways = {
+        "NCHW": (nchw, x),
+        "channels-last weights, NCHW inputs": (cl, x),
+        "channels-last weights and inputs": (cl, x.contiguous(memory_format=torch.channels_last)),
+    }
+    ms: dict[str, list[float]] = {k: [] for k in ways}
+    for i in range(args.chunks + 2):
+        for name, (net, inputs) in ways.items():
+            net.zero_grad()
+            t = time.perf_counter()
+            net(inputs).sum().backward()
+            if i >= 2:
+                ms[name].append((time.perf_counter() - t) * 1e3)
+    print(f"machine: {platform.node()} {platform.machine()}, {args.threads} torch threads, "
+          f"{2 * args.batch} images of 96x128, forward + backward")  # fmt: skip
+    print("| way | p50 (ms) | p90 | x NCHW |\n|---|---|---|---|")
+    ref = np.percentile(ms["NCHW"], 50)
+    for name, v in ms.items():
+        p50 = np.percentile(v, 50)
+        print(f"| {name} | {p50:.0f} | {np.percentile(v, 90):.0f} | {ref / p50:.2f}x |")
 
 
 if __name__ == "__main__":
