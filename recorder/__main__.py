@@ -281,6 +281,29 @@ def convert(
 
 
 @app.command()
+def relayout(
+    dataset: Annotated[
+        Path, typer.Argument(help="A dataset `recorder convert` wrote, layout ftact.")
+    ],
+    out: Annotated[Path, typer.Option(help="New dataset folder (must not exist).")],
+    layout: Annotated[str, typer.Option(help="act (joints only) or ftact_env.")] = "act",
+) -> None:
+    """Derive the act or ftact_env layout from an ftact dataset without reconverting.
+
+    The same frames, videos (hard-linked), statistics and episode records a conversion of
+    the same MCAPs in that layout would write, in seconds instead of hours; later
+    `recorder convert --layout LAYOUT --out OUT` runs append to it as usual.
+    """
+    from recorder.relayout import relayout as do_relayout
+
+    try:
+        typer.echo(do_relayout(dataset, out, layout))
+    except ValueError as err:
+        typer.echo(f"recorder relayout: {err}", err=True)
+        raise typer.Exit(2) from None
+
+
+@app.command()
 def plot(
     episode: Path,
     out: Annotated[Path, typer.Option(help="PNG file to write.")] = Path("ft.png"),

@@ -31,7 +31,8 @@ def test_help(module):
 
 
 @pytest.mark.parametrize(
-    "command", [("recorder", "convert"), ("recorder", "plot"), ("trainer", "train")]
+    "command",
+    [("recorder", "convert"), ("recorder", "relayout"), ("recorder", "plot"), ("trainer", "train")],
 )
 def test_subcommand_help(command):
     out = subprocess.run(

@@ -207,3 +207,65 @@ def test_the_labels_use_the_robot_description_recorded_with_the_episode(tmp_path
     assert status["with.mcap"][0] == status["older.mcap"][0] == "converted", status
     assert status["bad.mcap"][0] == "skipped" and "sha256" in status["bad.mcap"][1], status
     assert built == [desc.sha256]  # only the file that carries one; the older used the cache
+
+
+def _rows(path: Path) -> dict:
+    return pq.read_table(path).to_pydict()
+
+
+@pytest.mark.parametrize("target", ["act", "ftact_env"])
+def test_relayout_gives_what_converting_the_recordings_gives(tmp_path, target):
+    """The act (or ftact_env) dataset derived from an ftact one holds exactly the frames,
+    statistics, features and records a conversion of the same MCAPs in that layout
+    holds, and later conversions append to it."""
+    from recorder.relayout import relayout
+
+    srcs = [syn.write_episode(tmp_path / f"ep{i}.mcap", 1.0 + i / 2, seed=i) for i in range(3)]
+    convert(srcs[:2], _opts(tmp_path / "ft"))
+    convert(srcs[:2], _opts(tmp_path / "direct", layout=target))
+    derived = relayout(tmp_path / "ft", tmp_path / "derived", target)
+    for a, b in zip(_parquet(tmp_path / "direct"), _parquet(derived), strict=True):
+        assert a.schema.equals(b.schema) and a.equals(b)
+    ep_a = _rows(next((tmp_path / "direct/meta/episodes").rglob("*.parquet")))
+    ep_b = _rows(next((derived / "meta/episodes").rglob("*.parquet")))
+    assert sorted(ep_a) == sorted(ep_b)
+    for col in (c for c in ep_a if c.startswith("stats/observation.")):
+        np.testing.assert_allclose(np.array(ep_b[col]), np.array(ep_a[col]), rtol=1e-6, err_msg=col)
+    stats_a, stats_b = (
+        json.loads((d / "meta/stats.json").read_text()) for d in (tmp_path / "direct", derived)
+    )
+    assert sorted(stats_a) == sorted(stats_b)
+    for key in stats_a:
+        for stat in stats_a[key]:
+            np.testing.assert_allclose(stats_b[key][stat], stats_a[key][stat], rtol=1e-6)
+    info_a, info_b = (
+        json.loads((d / "meta/info.json").read_text()) for d in (tmp_path / "direct", derived)
+    )
+    assert (
+        info_a["features"] == info_b["features"]
+        and info_a["total_frames"] == info_b["total_frames"]
+    )
+    assert (derived / EPISODES_FILE).read_text() == (
+        tmp_path / "direct" / EPISODES_FILE
+    ).read_text()
+    assert json.loads((derived / "meta/pnr_dataset.json").read_text())["layout"] == target
+    report = convert(srcs, _opts(derived, layout=target))  # the flywheel appends like this
+    assert [r.status for r in report.results] == ["already", "already", "converted"]
+    ds = _load(derived)
+    assert ds.num_episodes == 3 and tuple(ds[0]["observation.state"].shape) == (10,)
+    ds[len(ds) - 1]  # the appended episode's video decodes
+
+
+def test_relayout_refuses_what_it_cannot_derive(tmp_path):
+    from recorder.relayout import relayout
+
+    src = syn.write_episode(tmp_path / "ep.mcap", 1.0)
+    convert([src], _opts(tmp_path / "act", layout="act"))
+    convert([src], _opts(tmp_path / "ft"))
+    with pytest.raises(ValueError, match="relayout reads ftact"):
+        relayout(tmp_path / "act", tmp_path / "x", "ftact_env")
+    with pytest.raises(ValueError, match="exists"):
+        relayout(tmp_path / "ft", tmp_path / "act", "act")
+    with pytest.raises(ValueError, match="target layout"):
+        relayout(tmp_path / "ft", tmp_path / "y", "ftact")
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()

@@ -8,7 +8,7 @@
 #
 # Steps: collect EPISODES scripted episodes (trained split, store variation, seeds from 0,
 # in chunks of CHUNK, each its own folder; a half-done one resumes with the seeds it lacks);
-# convert them to both layouts; train FTACT and ACT (small preset) with --resume; then the
+# convert them to ftact and derive the act layout (recorder relayout); train FTACT and ACT (small preset) with --resume; then the
 # paired evaluations: from Press (issue 16's first measurement), whole PnR on trained and
 # untrained bottles; then the tables. Logs: runs/campaign/*.log.
 set -euo pipefail
@@ -35,15 +35,19 @@ for ((first = 0; first < EPISODES; first += CHUNK)); do
     touch "$dir/.done"
 done
 
-for layout in ftact act; do
-    ds=data/campaign/ds_$layout
-    if [[ ! -f $ds/.done ]]; then
-        say "convert $layout"
-        py -m recorder convert "$EP"/chunk_*/*.mcap --out "$ds" --layout "$layout" \
-            --image-size 96x128 >>"$LOG/convert_$layout.log" 2>&1
-        touch "$ds/.done"
-    fi
-done
+ds=data/campaign/ds_ftact
+if [[ ! -f $ds/.done ]]; then
+    say "convert ftact"
+    py -m recorder convert "$EP"/chunk_*/*.mcap --out "$ds" --layout ftact \
+        --image-size 96x128 >>"$LOG/convert_ftact.log" 2>&1
+    touch "$ds/.done"
+fi
+if [[ ! -f data/campaign/ds_act/.done ]]; then  # the same frames without the wrench
+    say "relayout act"
+    rm -rf data/campaign/ds_act
+    py -m recorder relayout "$ds" --out data/campaign/ds_act --layout act >>"$LOG/convert_act.log" 2>&1
+    touch data/campaign/ds_act/.done
+fi
 
 step_of() {  # the step of a run's newest checkpoint (0: none yet)
     py -c "import sys; from pathlib import Path; from trainer.train import last_step; print(last_step(Path(sys.argv[1])))" "$1"
