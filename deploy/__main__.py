@@ -129,7 +129,8 @@ def up(
         "data"
     ),
     checkpoint: Annotated[
-        Path | None, typer.Option(help="Default FTACT checkpoint (else the best under runs/).")
+        Path | None,
+        typer.Option(help="Default FTACT checkpoint (else the best under runs/ or models/ftact)."),
     ] = None,
     cameras: Annotated[bool, typer.Option("--cameras/--no-cameras")] = True,
     console_port: Annotated[int, typer.Option(help="Operator console port.")] = 8100,
@@ -226,18 +227,27 @@ def up(
 def demo(
     out: Annotated[Path, typer.Option(help="Episodes, logs, plots and records.")] = DEMO_OUT,
     checkpoint: Annotated[
-        Path | None, typer.Option(help="FTACT pretrained_model folder (else the best under runs/).")
+        Path | None,
+        typer.Option(help="FTACT pretrained_model folder (else the best under runs/ or shipped)."),
     ] = None,
     runs: Annotated[Path, typer.Option(help="Where trained runs are looked for.")] = Path("runs"),
+    shipped: Annotated[
+        Path | None,
+        typer.Option(help="Shipped FTACT model folder (trainer export; default models/ftact)."),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Scenario seed of the fallen bottle.")] = 4,
     port: Annotated[int, typer.Option(help="Supervisor REST port.")] = 8000,
     router_port: Annotated[int, typer.Option(help="Zenoh router port on loopback.")] = 7447,
 ) -> None:
     """The main job: the embedded stack, a REST-triggered PnR recovery, live stages, a summary."""
+    from dataclasses import replace
+
     from deploy.demo import DemoOptions, run_demo
 
     setup_logging("warning")
     opts = DemoOptions(out, runs, checkpoint, seed, port, router_port)
+    if shipped is not None:
+        opts = replace(opts, shipped=shipped)
     sys.exit(run_demo(opts, Console()))
 
 

@@ -6,10 +6,11 @@ recorder, scripted operator on standby, policy server, supervisor), POSTs
 with a summary: outcome, stage timeline, escalation, ground truth, MCAP files and
 the F/T plot. Lockstep, so the outcome does not depend on this machine's speed.
 
-Checkpoint: --checkpoint, else the best FTACT run under runs/ (preset paper >
-small > tiny, then the newest). With none, the demo makes one first (one scripted
-episode -> dataset -> 20 tiny training steps) so the whole path runs; a tiny policy
-cannot do PnR, so expect the supervisor to escalate and the operator to finish.
+Checkpoint: --checkpoint, else the best FTACT run under runs/ or the one shipped in
+models/ftact (preset paper > small > tiny, then the newest). With none, the demo makes
+one first (one scripted episode -> dataset -> 20 tiny training steps) so the whole path
+runs; a tiny policy cannot do PnR, so expect the supervisor to escalate and the
+operator to finish.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from recorder.mcap_io import read_messages
 from sim_robot.judge import StageJudge
 
 PRESET_RANK = {"paper": 3, "small": 2, "tiny": 1}
+SHIPPED = Path(__file__).resolve().parents[1] / "models" / "ftact"  # `trainer export`
 TERMINAL = {st.value for st in s.RecoveryState if st.terminal}
 
 
@@ -46,17 +48,20 @@ class DemoOptions:
     port: int = 8000
     router_port: int = 7447
     timeout_s: float = 420.0
+    shipped: Path = SHIPPED  # models/ftact
 
 
-def find_checkpoint(runs: Path) -> tuple[Path, dict] | None:
-    """The best trained FTACT checkpoint under `runs` (see the module docstring)."""
+def find_checkpoint(runs: Path, shipped: Path = SHIPPED) -> tuple[Path, dict] | None:
+    """The best trained FTACT checkpoint under `runs` or shipped (see the module docstring)."""
     found = []
-    for info in runs.glob("*/pnr_train.json"):
+    candidates = [(i, i.parent / "checkpoints" / "last" / "pretrained_model")
+                  for i in runs.glob("*/pnr_train.json")]  # fmt: skip
+    candidates.append((shipped / "pnr_train.json", shipped))  # `trainer export` wrote it
+    for info, ckpt in candidates:
         try:
             meta = json.loads(info.read_text())
         except (OSError, ValueError):
             continue
-        ckpt = info.parent / "checkpoints" / "last" / "pretrained_model"
         if meta.get("variant") == "ftact" and (ckpt / "config.json").is_file():
             found.append((ckpt, meta))
     if not found:
@@ -172,18 +177,19 @@ def run_demo(opts: DemoOptions, console: Console) -> int:
     console.rule("[bold]Ghost PnR recovery demo")
     ckpt = opts.checkpoint
     if ckpt is None:
-        best = find_checkpoint(opts.runs)
+        best = find_checkpoint(opts.runs, opts.shipped)
         if best is not None:
             ckpt, meta = best
             console.print(
-                f"checkpoint: {ckpt} (FTACT, preset {meta.get('preset')}, best under {opts.runs})"
+                f"checkpoint: {ckpt} (FTACT, preset {meta.get('preset')}, step "
+                f"{meta.get('step')}, the best under {opts.runs}/ and models/)"
             )
         else:
             console.print(
-                f"[yellow]no trained FTACT checkpoint under {opts.runs}/[/yellow] (train one: "
-                "README, 'Make datasets and train'). Making a tiny one now so the whole path "
-                "runs; a tiny policy cannot turn a bottle upright, so expect a detector to fail, "
-                "the supervisor to escalate and the scripted operator to finish."
+                f"[yellow]no trained FTACT checkpoint under {opts.runs}/ or models/[/yellow] "
+                "(train one: README, 'Make datasets and train'). Making a tiny one now so the "
+                "whole path runs; a tiny policy cannot turn a bottle upright, so expect a "
+                "detector to fail, the supervisor to escalate and the scripted operator to finish."
             )
             ckpt = bootstrap_checkpoint(opts, console)
     elif not (ckpt / "config.json").is_file():

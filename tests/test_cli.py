@@ -32,7 +32,13 @@ def test_help(module):
 
 @pytest.mark.parametrize(
     "command",
-    [("recorder", "convert"), ("recorder", "relayout"), ("recorder", "plot"), ("trainer", "train")],
+    [
+        ("recorder", "convert"),
+        ("recorder", "relayout"),
+        ("recorder", "plot"),
+        ("trainer", "train"),
+        ("trainer", "export"),
+    ],
 )
 def test_subcommand_help(command):
     out = subprocess.run(

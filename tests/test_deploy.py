@@ -146,10 +146,11 @@ def test_deploy_up_restarts_a_killed_robot_and_stops_on_ctrl_c(tmp_path):
 @pytest.mark.timeout(600)  # 150-290 s on CI's two workers: the default 300 s is for hangs
 @pytest.mark.slow
 def test_demo_from_nothing_makes_a_checkpoint_and_recovers(tmp_path):
-    """The README's main job, on a machine without a trained checkpoint."""
+    """The README's main job, on a machine without a trained or shipped checkpoint."""
     out, runs = tmp_path / "demo", tmp_path / "runs"
     proc = subprocess.run(
         [sys.executable, "-m", "deploy", "demo", "--out", str(out), "--runs", str(runs),
+         "--shipped", str(tmp_path / "models" / "ftact"),
          "--port", str(free_port()), "--router-port", str(free_port())],
         cwd=ROOT, capture_output=True, text=True, timeout=600,
         env={**os.environ, "COLUMNS": "200"},

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -163,12 +164,11 @@ def test_checkpoints_load_from_the_roots_only_and_are_known_by_content(
 def test_the_loaded_policy_acts_as_stock_lerobot_does(checkpoint):
     """The server loads the model in the channels-last layout (faster convolutions on a
     CPU); its chunk for an observation is stock lerobot's for the same tensors."""
-    import cv2
     import torch
     from lerobot.policies.act.modeling_act import ACTPolicy
     from lerobot.policies.factory import make_pre_post_processors
 
-    from services.policy_server.checkpoint import LoadedPolicy, Observation
+    from services.policy_server.checkpoint import LoadedPolicy
 
     pol = LoadedPolicy(checkpoint, "cpu")
     conv = next(m.weight for m in pol.policy.modules() if isinstance(m, torch.nn.Conv2d))
@@ -177,19 +177,28 @@ def test_the_loaded_policy_acts_as_stock_lerobot_does(checkpoint):
     pre, post = make_pre_post_processors(stock.config, pretrained_path=str(checkpoint))
     rng = np.random.default_rng(0)
     for _ in range(3):
-        images = {
-            cam: cv2.imencode(".jpg", rng.integers(0, 256, (480, 640, 3), np.uint8))[1].tobytes()
-            for cam in pol.cameras
-        }
-        obs = Observation(tick=0, joints=rng.normal(0, 0.3, 10).tolist(),
-                          force=rng.normal(0, 5, 3).tolist(), torque=rng.normal(0, 1, 3).tolist(),
-                          images=images)  # fmt: skip
+        obs = _random_observation(rng, pol.cameras)
         chunk, _ = pol.infer(obs)
         batch = {k: (v.contiguous() if hasattr(v, "contiguous") else v)
                  for k, v in pol.batch(obs).items()}  # fmt: skip
         with torch.inference_mode():
             want = post(stock.predict_action_chunk(pre(batch)))[0].numpy()
         np.testing.assert_allclose(chunk, want, rtol=0, atol=1e-5 * max(1.0, np.abs(want).max()))
+
+
+def _random_observation(rng, cameras):
+    """Noise images (as JPEG, as the robot sends them) and random joints and wrench."""
+    import cv2
+
+    from services.policy_server.checkpoint import Observation
+
+    images = {
+        cam: cv2.imencode(".jpg", rng.integers(0, 256, (480, 640, 3), np.uint8))[1].tobytes()
+        for cam in cameras
+    }
+    return Observation(tick=0, joints=rng.normal(0, 0.3, 10).tolist(),
+                       force=rng.normal(0, 5, 3).tolist(), torque=rng.normal(0, 1, 3).tolist(),
+                       images=images)  # fmt: skip
 
 
 def test_gc_freeze_leaves_old_objects_out_and_the_watch_counts_long_pauses():
@@ -242,3 +251,42 @@ def test_the_inference_thread_and_its_torch_workers_run_nicer():
     assert seen.pop("self") == min(19, main + 5)
     assert seen and all(v == min(19, main + 5) for v in seen.values()), seen
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == main  # only that thread
+
+
+def test_an_exported_checkpoint_ships_at_half_size_and_serves_the_same_chunks(checkpoint, tmp_path):
+    """`trainer export` (what models/ holds): bf16 weights at about half the bytes, the
+    processors and training record unchanged, loaded by the server as it is; its chunks
+    are the float32 checkpoint's to bf16 rounding. The demo finds it when runs/ has none."""
+    from safetensors import safe_open
+
+    from deploy.demo import find_checkpoint
+    from services.policy_server.checkpoint import LoadedPolicy
+    from trainer.export import export_checkpoint
+    from trainer.report import training_record
+
+    out = tmp_path / "models" / "ftact"
+    done = export_checkpoint(checkpoint, out)
+    assert done["stored_mb"] < 0.6 * done["source_mb"]
+    with safe_open(out / "model.safetensors", "pt") as f:
+        dtypes = {str(f.get_tensor(k).dtype) for k in f.keys()}
+    assert "torch.bfloat16" in dtypes and "torch.float32" not in dtypes
+    for name in ("config.json", "policy_preprocessor.json", "policy_postprocessor.json"):
+        assert (out / name).read_bytes() == (checkpoint / name).read_bytes()
+    rec = training_record(str(out))
+    assert rec["step"] == training_record(str(checkpoint))["step"] > 0
+    assert rec["scenarios"] == training_record(str(checkpoint))["scenarios"]
+    assert rec["weights_dtype"] == "bfloat16" and (out / "loss.csv").is_file()
+
+    full, shipped = LoadedPolicy(checkpoint, "cpu"), LoadedPolicy(out, "cpu")
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        obs = _random_observation(rng, full.cameras)
+        want, got = full.infer(obs)[0], shipped.infer(obs)[0]
+        assert not np.array_equal(got, want)  # the bf16 weights are in use
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-3 * max(1.0, np.abs(want).max()))
+
+    with pytest.raises(ValueError, match="exists"):
+        export_checkpoint(checkpoint, out)
+    record = json.loads((out / "pnr_train.json").read_text())
+    assert find_checkpoint(tmp_path / "no_runs", shipped=out) == (out, record)
+    assert find_checkpoint(tmp_path / "no_runs", shipped=tmp_path / "none") is None

@@ -3,7 +3,7 @@ simulation.
 
 train (stock lerobot-train with a preset), eval (lockstep sim through the policy
 server, judged by sim truth), probe (what a checkpoint relies on, offline), table
-(docs/RESULTS.md from stored evaluations).
+(docs/RESULTS.md from stored evaluations), export (a checkpoint to ship in models/).
 """
 
 import json
@@ -416,6 +416,29 @@ def probe_cmd(
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(result, indent=2))
         typer.echo(f"written: {out}")
+
+
+@app.command("export")
+def export_cmd(
+    checkpoint: Annotated[Path, typer.Argument(help="A pretrained_model folder of a run.")],
+    out: Annotated[Path, typer.Option(help="Folder to write, e.g. models/ftact.")],
+    replace: Annotated[
+        bool, typer.Option("--replace", help="Overwrite --out (ship only a better one).")
+    ] = False,
+) -> None:
+    """Store a checkpoint compactly to ship it: bf16 weights, its processors, its training
+    record and loss curve. `trainer eval --checkpoint OUT` and the demo load it as it is."""
+    from trainer.export import export_checkpoint
+
+    try:
+        done = export_checkpoint(checkpoint, out, replace)
+    except ValueError as err:
+        typer.echo(f"trainer export: {err}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(
+        f"{done['out']}: step {done['step']}, {done['parameters'] / 1e6:.1f} M parameters, "
+        f"{done['source_mb']} MB -> {done['stored_mb']} MB (bf16)"
+    )
 
 
 @app.command("table")

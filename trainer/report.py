@@ -15,7 +15,7 @@ def training_record(checkpoint: str) -> dict:
 
     A checkpoint older than the run's newest gets its own step; the run's times then
     describe the run, not this checkpoint, and are left out."""
-    for parent in Path(checkpoint).parents:
+    for parent in (Path(checkpoint), *Path(checkpoint).parents):  # a shipped model: itself
         meta = parent / "pnr_train.json"
         if meta.is_file():
             rec = json.loads(meta.read_text())

@@ -1,0 +1,64 @@
+"""A trained checkpoint -> a folder that ships in the repository (models/ftact, models/act).
+
+A lerobot `pretrained_model` folder as it is, except that the policy's floating-point
+weights are stored as bfloat16: half the size (about 35 MB for the small preset), and
+lerobot loads it unchanged, since `load_state_dict` casts every tensor to the model's
+float32 parameters. The normalizer statistics keep their float32 (they are a few KB, and
+a rounded mean shifts every input). The run's training record (pnr_train.json, with the
+checkpoint's step and the scenes it was trained on, which `trainer eval` checks its
+seeds against) and its loss curve go along, so the folder is self-describing.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+WEIGHTS = "model.safetensors"
+RECORD = "pnr_train.json"
+
+
+def export_checkpoint(checkpoint: Path, out: Path, replace: bool = False) -> dict:
+    """Write `checkpoint` to `out`; returns what was written (sizes, step, dtype)."""
+    import torch
+    from safetensors.torch import load_file, save_file
+
+    from trainer.report import training_record
+
+    if not (checkpoint / "config.json").is_file() or not (checkpoint / WEIGHTS).is_file():
+        raise ValueError(f"{checkpoint} is not a lerobot pretrained_model folder")
+    if out.exists() and not replace:
+        raise ValueError(f"{out} exists; pass replace=True (--replace) to overwrite it")
+    record = training_record(str(checkpoint))
+    if not record:
+        raise ValueError(f"{checkpoint} has no training record (pnr_train.json) beside it")
+
+    tmp = out.with_name(out.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for f in checkpoint.iterdir():
+        if f.is_file() and f.name != WEIGHTS:
+            shutil.copy2(f, tmp / f.name)
+    weights = load_file(checkpoint / WEIGHTS)
+    stored = {
+        k: (v.to(torch.bfloat16) if v.is_floating_point() else v).contiguous()
+        for k, v in weights.items()
+    }
+    save_file(stored, tmp / WEIGHTS, metadata={"format": "pt", "exported_dtype": "bfloat16"})
+    run = next((p for p in checkpoint.parents if (p / RECORD).is_file()), None)
+    for name in ("loss.csv", "loss.png"):
+        if run is not None and (run / name).is_file():
+            shutil.copy2(run / name, tmp / name)
+    record = {**record, "exported_from": str(checkpoint), "weights_dtype": "bfloat16"}
+    (tmp / RECORD).write_text(json.dumps(record, indent=2))
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    return {
+        "out": str(out),
+        "step": record.get("step"),
+        "parameters": sum(v.numel() for v in weights.values()),
+        "source_mb": round((checkpoint / WEIGHTS).stat().st_size / 1e6, 1),
+        "stored_mb": round((out / WEIGHTS).stat().st_size / 1e6, 1),
+    }
