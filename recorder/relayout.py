@@ -4,9 +4,9 @@ The layouts differ only in where the wrench sits (recorder.dataset_format.featur
 act drops the six wrench values from observation.state, ftact_env moves them to
 observation.environment_state. The videos, actions, stages and episode records are
 the same, and lerobot's statistics are per dimension, so slicing them gives what a
-conversion from the MCAPs would give. Converting 400 campaign episodes again costs
-about 2.6 h of this machine; this takes seconds (videos are hard-linked where the
-file system allows).
+conversion from the MCAPs would give. Converting the campaign's 400 episodes again
+would cost about 70 min of this machine (10.5 s an episode, docs/BENCHMARKS.md); this
+takes seconds (videos are hard-linked where the file system allows).
 """
 
 from __future__ import annotations

@@ -4,19 +4,24 @@
 # it stopped, losing at most one episode, one checkpoint interval or one trial.
 #
 #   nice -n 19 trainer/campaign.sh            # everything, in order
-#   EPISODES=100 STEPS=4000 trainer/campaign.sh  # a smaller run
+#   EPISODES=100 STEPS=4000 MILESTONES=2000 trainer/campaign.sh  # a smaller run
 #
 # Steps: collect EPISODES scripted episodes (trained split, store variation, seeds from 0,
 # in chunks of CHUNK, each its own folder; a half-done one resumes with the seeds it lacks);
-# convert them to ftact and derive the act layout (recorder relayout); train FTACT and ACT (small preset) with --resume; then the
-# paired evaluations: from Press (issue 16's first measurement), whole PnR on trained and
-# untrained bottles; then the tables. Logs: runs/campaign/*.log.
+# convert them to ftact and derive the act layout (recorder relayout); train FTACT and ACT
+# (small preset, --resume) side by side, one thread each, so both reach each of MILESTONES
+# together (the same machine time as one after the other, and a paired comparison at every
+# milestone instead of none until both are done); at each milestone below STEPS, the paired
+# evaluation from Press (runs/campaign/evals_STEP/); at STEPS the paired evaluations from
+# Press (issue 16's first measurement) and of the whole PnR on trained and untrained
+# bottles; then the tables. Logs: runs/campaign/*.log.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 EPISODES=${EPISODES:-400}
 CHUNK=${CHUNK:-20}
 STEPS=${STEPS:-10000}
+MILESTONES=${MILESTONES:-"3000 6000"}  # paired from-Press evaluations on the way to STEPS
 SAVE_FREQ=${SAVE_FREQ:-500}  # about 30 min of fp32 training on 2 cores: what a kill loses
 TRIALS=${TRIALS:-100}
 EP=data/campaign/episodes
@@ -52,40 +57,53 @@ fi
 step_of() {  # the step of a run's newest checkpoint (0: none yet)
     py -c "import sys; from pathlib import Path; from trainer.train import last_step; print(last_step(Path(sys.argv[1])))" "$1"
 }
-for variant in ftact act; do
-    out=runs/campaign/$variant
+train_to() {  # variant, step: train the variant's run, or resume it, up to that step
+    local variant=$1 steps=$2 out=runs/campaign/$1 done_steps resume=()
     done_steps=$(step_of "$out")
-    ((done_steps >= STEPS)) && continue
-    resume=()
+    ((done_steps >= steps)) && return 0
     if ((done_steps == 0)); then
         rm -rf "$out"  # killed before its first checkpoint: nothing to resume
-        say "train $variant from scratch ($STEPS steps)"
+        say "train $variant from scratch (to step $steps)"
     else
         resume=(--resume)
-        say "train $variant: resume at step $done_steps"
+        say "train $variant: resume at step $done_steps (to step $steps)"
     fi
-    py -m trainer train --dataset "data/campaign/ds_$variant" --variant "$variant" \
-        --preset small --steps "$STEPS" --save-freq "$SAVE_FREQ" --out "$out" "${resume[@]}" \
-        >>"$LOG/train_$variant.log" 2>&1
+    OMP_NUM_THREADS=1 py -m trainer train --dataset "data/campaign/ds_$variant" \
+        --variant "$variant" --preset small --steps "$steps" --save-freq "$SAVE_FREQ" \
+        --out "$out" "${resume[@]}" >>"$LOG/train_$variant.log" 2>&1
+}
+evaluate() {  # folder, name, step, then eval's own options
+    local dir=$1 name=$2 step=$3 out=$1/$2.json
+    shift 3
+    [[ -f $out ]] && return 0
+    mkdir -p "$dir"
+    say "eval $name at step $step"
+    local ck resume=()
+    ck=checkpoints/$(printf '%06d' "$step")/pretrained_model
+    [[ -f $out.partial.jsonl ]] && resume=(--resume)
+    py -m trainer eval --checkpoint "runs/campaign/ftact/$ck" --compare "runs/campaign/act/$ck" \
+        --trials "$TRIALS" --workers 2 --out "$out" "${resume[@]}" "$@" \
+        >>"$LOG/eval_${name}_$step.log" 2>&1
+}
+for m in $MILESTONES $STEPS; do
+    ((m > STEPS)) && continue
+    train_to ftact "$m" &
+    ft=$!
+    train_to act "$m" &
+    act=$!
+    wait "$ft"
+    wait "$act"
+    if ((m < STEPS)); then
+        evaluate "runs/campaign/evals_$m" from_press "$m" --from-stage press --split trained
+        py -m trainer table --evals "runs/campaign/evals_$m" --out "runs/campaign/RESULTS_$m.md" \
+            >>"$LOG/table.log" 2>&1 || say "the table at step $m failed (runs/campaign/table.log)"
+    fi
 done
 
-FT=runs/campaign/ftact/checkpoints/last/pretrained_model
-ACT=runs/campaign/act/checkpoints/last/pretrained_model
 EVALS=runs/campaign/evals
-mkdir -p "$EVALS"
-evaluate() {  # name, then eval's own options
-    local name=$1 out=$EVALS/$1.json
-    shift
-    [[ -f $out ]] && return 0
-    say "eval $name"
-    local resume=()
-    [[ -f $out.partial.jsonl ]] && resume=(--resume)
-    py -m trainer eval --checkpoint "$FT" --compare "$ACT" --trials "$TRIALS" --workers 2 \
-        --out "$out" "${resume[@]}" "$@" >>"$LOG/eval_$name.log" 2>&1
-}
-evaluate from_press --from-stage press --split trained
-evaluate trained --split trained
-evaluate untrained --split untrained
+evaluate "$EVALS" from_press "$STEPS" --from-stage press --split trained
+evaluate "$EVALS" trained "$STEPS" --split trained
+evaluate "$EVALS" untrained "$STEPS" --split untrained
 say "table"
 py -m trainer table --evals "$EVALS" --out runs/campaign/RESULTS.md >>"$LOG/table.log" 2>&1
 say "done"
