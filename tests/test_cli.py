@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -77,3 +78,17 @@ def test_setup_twice_installs_nothing():
     assert out.returncode == 0, out.stderr
     assert "installing" not in out.stderr and "bootstrapping" not in out.stderr
     assert "environment ready" in out.stderr
+
+
+def test_setup_installed_bytecode_for_the_heavy_imports():
+    """With PYTHONDONTWRITEBYTECODE set, Python never caches bytecode itself, so without
+    `uv sync --compile-bytecode` every process compiles torch and lerobot from source
+    (benchmarks/bench_imports: about 17 s of CPU a process on 2 cores)."""
+    import importlib.util
+
+    import lerobot.policies.act.modeling_act as act
+    import torch
+
+    for module in (torch, act):
+        cached = Path(importlib.util.cache_from_source(module.__file__))
+        assert cached.is_file(), f"{module.__name__}: no bytecode at {cached}"
