@@ -21,7 +21,7 @@ cd "$(dirname "$0")/.."
 EPISODES=${EPISODES:-400}
 CHUNK=${CHUNK:-20}
 STEPS=${STEPS:-10000}
-MILESTONES=${MILESTONES:-"3000 6000"}  # paired from-Press evaluations on the way to STEPS
+MILESTONES=${MILESTONES:-6000}  # steps with a paired from-Press evaluation on the way to STEPS
 SAVE_FREQ=${SAVE_FREQ:-500}  # about 30 min of fp32 training on 2 cores: what a kill loses
 TRIALS=${TRIALS:-100}
 EP=data/campaign/episodes
