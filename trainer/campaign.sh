@@ -54,6 +54,12 @@ if [[ ! -f data/campaign/ds_act/.done ]]; then  # the same frames without the wr
     touch data/campaign/ds_act/.done
 fi
 
+# `setsid` gives the campaign its own autogroup, and the scheduler shares the CPU equally
+# between autogroups whatever the processes' nice (sched(7), "The autogroup feature"):
+# at nice 19 the campaign still took half the machine from CI and benchmarks. Training has
+# no wall-clock deadlines, so it runs with the autogroup at nice 19 and yields to any other
+# work; collection and the evaluations (lockstep, with wall-clock limits) keep nice 0.
+autogroup_nice() { { echo "$1" >/proc/self/autogroup; } 2>/dev/null || true; }
 step_of() {  # the step of a run's newest checkpoint (0: none yet)
     py -c "import sys; from pathlib import Path; from trainer.train import last_step; print(last_step(Path(sys.argv[1])))" "$1"
 }
@@ -87,12 +93,14 @@ evaluate() {  # folder, name, step, then eval's own options
 }
 for m in $MILESTONES $STEPS; do
     ((m > STEPS)) && continue
+    autogroup_nice 19
     train_to ftact "$m" &
     ft=$!
     train_to act "$m" &
     act=$!
     wait "$ft"
     wait "$act"
+    autogroup_nice 0
     if ((m < STEPS)); then
         evaluate "runs/campaign/evals_$m" from_press "$m" --from-stage press --split trained
         py -m trainer table --evals "runs/campaign/evals_$m" --out "runs/campaign/RESULTS_$m.md" \
