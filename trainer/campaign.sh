@@ -102,14 +102,17 @@ for m in $MILESTONES $STEPS; do
     wait "$act"
     autogroup_nice 0
     if ((m < STEPS)); then
-        evaluate "runs/campaign/evals_$m" from_press "$m" --from-stage press --split trained
+        evaluate "runs/campaign/evals_$m" from_press "$m" --from-stage press --split trained --max-sim-s 30
         py -m trainer table --evals "runs/campaign/evals_$m" --out "runs/campaign/RESULTS_$m.md" \
             >>"$LOG/table.log" 2>&1 || say "the table at step $m failed (runs/campaign/table.log)"
     fi
 done
 
 EVALS=runs/campaign/evals
-evaluate "$EVALS" from_press "$STEPS" --from-stage press --split trained
+# From Press a policy has 30 s of sim time after the handover: the demonstrations' press
+# and place take 11-12 s (the whole task's 45 s is 2.4x its 19 s; this is 2.6x), and a
+# policy that fails would otherwise hold each trial for 45 s.
+evaluate "$EVALS" from_press "$STEPS" --from-stage press --split trained --max-sim-s 30
 evaluate "$EVALS" trained "$STEPS" --split trained
 evaluate "$EVALS" untrained "$STEPS" --split untrained
 say "table"
