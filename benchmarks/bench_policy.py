@@ -1,7 +1,7 @@
 """Policy server on CPU in realtime: command stream while inference runs, vs raw lerobot.
 
     ./pnr py -m benchmarks.bench_policy [--preset small] [--seconds 20] [--runs 10]
-        [--inference-nice 0,5]
+        [--inference-nice 0,5] [--control-rt 0,10]
 
 A checkpoint of the preset's model shape (trained 1 step on a synthetic dataset at
 the preset's image size: timing does not depend on the weights) drives a realtime
@@ -273,8 +273,15 @@ def main() -> None:
         default="5",
         help="the server's inference_nice; a list (0,5) alternates the runs between them",
     )
+    ap.add_argument(
+        "--control-rt",
+        default="0",
+        help="the server's control_rt_priority (SCHED_FIFO of the 50 Hz path; 0 off); a list "
+        "(0,10) alternates the runs between them",
+    )
     args = ap.parse_args()
     nices = [int(v) for v in args.inference_nice.split(",")]
+    rts = [int(v) for v in args.control_rt.split(",")]
     work = Path(tempfile.mkdtemp(prefix="bench_policy_"))
     procs = []
     try:
@@ -305,41 +312,43 @@ def main() -> None:
             )
         )
         z = open_session(ZenohSettings(connect=[router]))
-        runs, server, server_nice = [], None, None
+        runs, server, server_cfg = [], None, None
         for i in range(args.runs):
-            nice = nices[i % len(nices)]
-            if nice != server_nice:  # one server at a time answers the robot's policy key
+            cfg = (nices[i % len(nices)], rts[i % len(rts)])
+            if cfg != server_cfg:  # one server at a time answers the robot's policy key
                 if server is not None:
                     stop(server)
-                os.environ["PNR_POLICY_INFERENCE_NICE"] = str(nice)
+                os.environ["PNR_POLICY_INFERENCE_NICE"] = str(cfg[0])
+                os.environ["PNR_POLICY_CONTROL_RT_PRIORITY"] = str(cfg[1])
                 server = spawn("-m", "services.policy_server", "--connect", router,
                                ready="ready", timeout=90)  # fmt: skip
-                server_nice = nice
-            runs.append({**realtime_run(z, ckpt, args.seconds), "nice": nice})
+                server_cfg = cfg
+            runs.append({**realtime_run(z, ckpt, args.seconds), "nice": cfg[0], "rt": cfg[1]})
         stop(server)
         raw = raw_predict(ckpt, 28)
         print(f"\nRealtime, both cameras rendering: {args.runs} runs of {args.seconds:.0f} s")
         print(
-            "| run | inference nice | period p50 | p99 | longest gap "
+            "| run | inference nice | control rt | period p50 | p99 | longest gap "
             "| gaps > 40 ms (in the joint states too) "
             "| longest joint-state gap | robot's lateness p99 (max) | obs to cmd p50 | p99 "
             "| server inference p50 | p99 | chunks | late ticks | invalid |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for i, r in enumerate(runs, 1):
             p, lat, st = r["period"], r["lat"], r["status"]
             print(
-                f"| {i} | {r['nice']} | {np.percentile(p, 50):.1f} | {np.percentile(p, 99):.1f} | "
+                f"| {i} | {r['nice']} | {r['rt']} | {np.percentile(p, 50):.1f} | "
+                f"{np.percentile(p, 99):.1f} | "
                 f"{p.max():.1f} | {r['gaps']} ({r['upstream']}) | {r['js_period'].max():.1f} | "
                 f"{r['robot_late_p99']:.1f} | {np.percentile(lat, 50):.2f} | "
                 f"{np.percentile(lat, 99):.2f} | {st.latency_p50_ms:.1f} | "
                 f"{st.latency_p99_ms:.1f} | {st.chunks} | {st.late_ticks} | {st.invalid_outputs} |"
             )
-        for nice in nices:
-            mine = [r for r in runs if r["nice"] == nice]
+        for nice, rt in sorted({(r["nice"], r["rt"]) for r in runs}):
+            mine = [r for r in runs if (r["nice"], r["rt"]) == (nice, rt)]
             gaps = np.array([r["period"].max() for r in mine])
             print(
-                f"inference nice {nice}: longest command gap over the runs: min "
+                f"inference nice {nice}, control rt {rt}: longest command gap over the runs: min "
                 f"{gaps.min():.1f}, median {np.median(gaps):.1f}, max {gaps.max():.1f} ms; runs "
                 f"with a gap > 40 ms: {int((gaps > 40).sum())} of {len(mine)}; gaps > 40 ms "
                 f"{sum(r['gaps'] for r in mine)} ({sum(r['upstream'] for r in mine)} upstream)"

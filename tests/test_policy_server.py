@@ -253,6 +253,32 @@ def test_the_inference_thread_and_its_torch_workers_run_nicer():
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == main  # only that thread
 
 
+def test_the_control_path_can_run_sched_fifo_in_its_own_thread_only():
+    """control_rt_priority: the calling thread goes to SCHED_FIFO where the process may
+    (CAP_SYS_NICE; root here), the others keep SCHED_OTHER; refused, it stays as it was."""
+    import os
+    import threading
+
+    from services.policy_server.runner import realtime_thread
+
+    seen: dict[str, object] = {}
+
+    def control():
+        seen["ok"] = realtime_thread(7)
+        seen["policy"] = os.sched_getscheduler(0)
+        seen["priority"] = os.sched_getparam(0).sched_priority
+
+    t = threading.Thread(target=control)
+    t.start()
+    t.join()
+    if seen["ok"]:
+        assert (seen["policy"], seen["priority"]) == (os.SCHED_FIFO, 7)
+    else:  # not permitted here: nothing changed
+        assert seen["policy"] == os.SCHED_OTHER
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # this thread, and so the process
+    assert realtime_thread(0) is False
+
+
 def test_an_exported_checkpoint_ships_at_half_size_and_serves_the_same_chunks(checkpoint, tmp_path):
     """`trainer export` (what models/ holds): bf16 weights at about half the bytes, the
     processors and training record unchanged, loaded by the server as it is; its chunks

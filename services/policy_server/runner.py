@@ -55,6 +55,20 @@ def lower_thread_priority(delta: int) -> None:
         log.warning("inference thread keeps its priority: %s", err)
 
 
+def realtime_thread(priority: int) -> bool:
+    """Put the calling thread in SCHED_FIFO at `priority` (Linux: pid 0 is the calling
+    thread, and other threads keep their policy). The 50 Hz path sleeps between ticks, so
+    it cannot starve the machine; the kernel's RT throttling (95%) is the backstop."""
+    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except OSError as err:  # no CAP_SYS_NICE (a container, a user): as before
+        log.warning("thread %s stays SCHED_OTHER: %s", threading.current_thread().name, err)
+        return False
+
+
 class RobotRunner:
     def __init__(
         self,
@@ -69,6 +83,9 @@ class RobotRunner:
         self.s = settings
         self.sender = keys.policy_client_id(rid)
         self.lockstep = lockstep
+        # realtime only: in lockstep the robot waits for each answer, so nothing is late
+        self._rt_priority = 0 if lockstep else settings.control_rt_priority
+        self._rt_threads: set[int] = set()  # native ids already put in SCHED_FIFO
         self.state = PolicyState.RUNNING
         self.error: str | None = None
         self.schedule = ActionSchedule(settings.ensemble_coeff)
@@ -134,6 +151,9 @@ class RobotRunner:
 
     # ------------------------------------------------------------------ inputs
     def _on_joints(self, msg: JointState, _key: str) -> None:
+        if self._rt_priority and threading.get_native_id() not in self._rt_threads:
+            self._rt_threads.add(threading.get_native_id())  # Zenoh's delivering thread
+            realtime_thread(self._rt_priority)
         with self._lock:
             self._joints = msg
         try:
@@ -251,6 +271,9 @@ class RobotRunner:
 
     # ------------------------------------------------------------------ commands
     def _control_loop(self) -> None:
+        if self._rt_priority:
+            self._rt_threads.add(threading.get_native_id())
+            realtime_thread(self._rt_priority)
         try:  # the joint limits chunks are checked against: the robot's own
             self.robot = RobotModel.fetch(self.session, self.rid, self.s.description_timeout_s)
         except Exception as err:  # noqa: BLE001 - no description: nothing may be sent

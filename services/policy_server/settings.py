@@ -24,6 +24,15 @@ class PolicyServerSettings(ProcessSettings):
         "the CPU; a chunk is due every replan_ticks and lasts chunk_size ticks, so it has "
         "the slack",
     )
+    control_rt_priority: int = Field(
+        0,
+        ge=0,
+        le=98,
+        description="realtime: SCHED_FIFO priority of the 50 Hz path (the control thread and "
+        "the Zenoh thread that delivers the joint states), so no other thread on the machine "
+        "delays a tick; 0: off. Needs CAP_SYS_NICE (root on the robot); refused, the server "
+        "logs it once and runs as before",
+    )
     ensemble_coeff: float = Field(
         0.01, ge=0, description="temporal ensembling weight exp(-k*i), i=0 the oldest chunk"
     )
