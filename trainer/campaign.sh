@@ -14,7 +14,8 @@
 # milestone instead of none until both are done); at each milestone below STEPS, the paired
 # evaluation from Press (runs/campaign/evals_STEP/); at STEPS the paired evaluations from
 # Press (issue 16's first measurement) and of the whole PnR on trained and untrained
-# bottles; then the tables. Logs: runs/campaign/*.log.
+# bottles; then the tables; then the handover flywheel on the final FTACT (3 rounds).
+# Logs: runs/campaign/*.log.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -24,6 +25,9 @@ STEPS=${STEPS:-10000}
 MILESTONES=${MILESTONES:-6000}  # steps with a paired from-Press evaluation on the way to STEPS
 SAVE_FREQ=${SAVE_FREQ:-500}  # about 30 min of fp32 training on 2 cores: what a kill loses
 TRIALS=${TRIALS:-100}
+FLYWHEEL_ROUNDS=${FLYWHEEL_ROUNDS:-3}
+FLYWHEEL_RECOVERIES=${FLYWHEEL_RECOVERIES:-20}
+FLYWHEEL_EVAL_TRIALS=${FLYWHEEL_EVAL_TRIALS:-50}
 EP=data/campaign/episodes
 LOG=runs/campaign
 mkdir -p "$EP" "$LOG"
@@ -117,4 +121,13 @@ evaluate "$EVALS" trained "$STEPS" --split trained
 evaluate "$EVALS" untrained "$STEPS" --split untrained
 say "table"
 py -m trainer table --evals "$EVALS" --out runs/campaign/RESULTS.md >>"$LOG/table.log" 2>&1
+
+# Issue 17's flywheel on the final FTACT: per round, recoveries through the supervisor on
+# the flywheel's own scenes, the operator's interventions into a copy of the dataset, a
+# fine-tune, an evaluation on the fixed evaluation seeds (resumable: the same command).
+say "flywheel ($FLYWHEEL_ROUNDS rounds of $FLYWHEEL_RECOVERIES recoveries)"
+py -m trainer flywheel --checkpoint "runs/campaign/ftact/checkpoints/$(printf '%06d' "$STEPS")/pretrained_model" \
+    --dataset data/campaign/ds_ftact --out runs/campaign/flywheel --rounds "$FLYWHEEL_ROUNDS" \
+    --recoveries "$FLYWHEEL_RECOVERIES" --eval-trials "$FLYWHEEL_EVAL_TRIALS" \
+    >>"$LOG/flywheel.log" 2>&1
 say "done"
