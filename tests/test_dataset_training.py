@@ -41,23 +41,16 @@ def episodes(tmp_path_factory) -> list[Path]:
 
 @pytest.fixture(scope="module")
 def datasets(episodes, tmp_path_factory) -> dict[str, Path]:
+    """The ftact dataset converted, the other layouts derived from it with `recorder
+    relayout`, as the campaign makes them (test_convert checks that relayout gives what
+    a conversion gives), so stock lerobot-train is tried on what we train on."""
     root = tmp_path_factory.mktemp("datasets")
-    out = {}
-    for layout in ("ftact", "act", "ftact_env"):
-        out[layout] = root / layout
-        _run(
-            "-m",
-            "recorder",
-            "convert",
-            *map(str, episodes),
-            "--out",
-            str(out[layout]),
-            "--layout",
-            layout,
-            "--image-size",
-            "48x64",
-            "--no-progress",
-        )
+    out = {layout: root / layout for layout in ("ftact", "act", "ftact_env")}
+    _run("-m", "recorder", "convert", *map(str, episodes), "--out", str(out["ftact"]),
+         "--layout", "ftact", "--image-size", "48x64", "--no-progress")  # fmt: skip
+    for layout in ("act", "ftact_env"):
+        _run("-m", "recorder", "relayout", str(out["ftact"]), "--out", str(out[layout]),
+             "--layout", layout)  # fmt: skip
     return out
 
 
