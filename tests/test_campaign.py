@@ -1,0 +1,101 @@
+"""trainer/campaign.sh's order and resumption, with a stub in place of ./pnr.
+
+The campaign costs about 31 h of this machine across many sessions; what a rerun does
+after an interruption decides whether a session's work is kept. The stub logs each call
+and leaves behind what the real step would (folders, a step file, an eval JSON), so the
+script's own logic runs as it is.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+
+from tests.conftest import ROOT
+
+STUB = r"""#!/usr/bin/env bash
+shift  # py
+echo "OMP=${OMP_NUM_THREADS:-} $*" >> calls.log
+arg() {  # the value of option $1 in the rest
+  local k=$1; shift
+  while [[ $# -gt 0 ]]; do [[ $1 == "$k" ]] && { echo "$2"; return; }; shift; done
+}
+case "$1 $2 $3" in
+  "-m recorder collect"|"-m recorder convert"|"-m recorder relayout")
+    mkdir -p "$(arg --out "$@")";;
+  "-m trainer train") out=$(arg --out "$@"); mkdir -p "$out"; arg --steps "$@" > "$out/step";;
+  "-m trainer eval") echo '{}' > "$(arg --out "$@")";;
+  "-m trainer table") echo table > "$(arg --out "$@")";;
+  "-m trainer flywheel") ;;
+  *) [[ -f $3/step ]] && cat "$3/step" || echo 0;;  # step_of: python -c CODE RUN
+esac
+"""
+ENV = {"EPISODES": "4", "CHUNK": "2", "STEPS": "1000", "MILESTONES": "500", "TRIALS": "3"}
+
+
+def _campaign(root) -> list[str]:
+    """Run the campaign in `root`; the calls it made to ./pnr this time."""
+    log = root / "calls.log"
+    before = log.read_text().splitlines() if log.exists() else []
+    proc = subprocess.run(
+        ["bash", "trainer/campaign.sh"],
+        cwd=root,
+        env={**os.environ, **ENV},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return log.read_text().splitlines()[len(before) :]
+
+
+def _setup(tmp_path):
+    (tmp_path / "trainer").mkdir()
+    shutil.copy(ROOT / "trainer" / "campaign.sh", tmp_path / "trainer" / "campaign.sh")
+    (tmp_path / "pnr").write_text(STUB)
+    (tmp_path / "pnr").chmod(0o755)
+    return tmp_path
+
+
+def _work(calls: list[str]) -> list[str]:
+    """The calls that do work (not the step queries)."""
+    return [c for c in calls if " -c " not in c]
+
+
+def test_the_campaign_runs_in_order_and_a_rerun_does_nothing_again(tmp_path):
+    root = _setup(tmp_path)
+    calls = _work(_campaign(root))
+    kinds = [c.split()[2] + " " + c.split()[3] for c in calls]
+    assert kinds[:4] == ["recorder collect", "recorder collect", "recorder convert",
+                         "recorder relayout"]  # fmt: skip
+    train = [c for c in calls if "trainer train" in c]
+    assert len(train) == 4 and all(c.startswith("OMP=1 ") for c in train)  # side by side
+    assert sorted("--resume" in c for c in train) == [False, False, True, True]
+    assert all("--steps 500" in c for c in train if "--resume" not in c)
+    evals = [c for c in calls if "trainer eval" in c]
+    assert len(evals) == 4
+    assert "checkpoints/000500/pretrained_model" in evals[0] and "evals_500" in evals[0]
+    assert all("checkpoints/001000/pretrained_model" in c for c in evals[1:])
+    press = [c for c in evals if "--from-stage press" in c]
+    assert len(press) == 2 and all("--max-sim-s 30" in c for c in press)
+    assert calls.index(evals[0]) < min(calls.index(c) for c in train if "--resume" in c)
+    assert "trainer flywheel" in calls[-1] and "001000" in calls[-1]
+
+    again = _work(_campaign(root))
+    assert not [c for c in again if "collect" in c or "convert" in c or "relayout" in c]
+    assert not [c for c in again if "trainer train" in c or "trainer eval" in c]
+
+
+def test_a_campaign_stopped_after_the_milestone_resumes_the_training(tmp_path):
+    root = _setup(tmp_path)
+    _campaign(root)
+    for variant in ("ftact", "act"):  # as if killed just after the milestone's evaluation
+        (root / "runs/campaign" / variant / "step").write_text("500\n")
+    for name in ("from_press", "trained", "untrained"):
+        (root / "runs/campaign/evals" / f"{name}.json").unlink()
+    calls = _work(_campaign(root))
+    train = [c for c in calls if "trainer train" in c]
+    assert len(train) == 2 and all("--resume" in c and "--steps 1000" in c for c in train)
+    evals = [c for c in calls if "trainer eval" in c]
+    assert len(evals) == 3 and not [c for c in evals if "evals_500" in c]  # kept
