@@ -24,7 +24,12 @@ arg() {  # the value of option $1 in the rest
 case "$1 $2 $3" in
   "-m recorder collect"|"-m recorder convert"|"-m recorder relayout")
     mkdir -p "$(arg --out "$@")";;
-  "-m trainer train") out=$(arg --out "$@"); mkdir -p "$out"; arg --steps "$@" > "$out/step";;
+  "-m trainer train")  # a checkpoint every --save-freq steps and at the end, as lerobot
+    out=$(arg --out "$@"); steps=$(arg --steps "$@"); every=$(arg --save-freq "$@")
+    for ((s = every; s < steps + every; s += every)); do
+      ((s > steps)) && s=$steps; mkdir -p "$out/checkpoints/$(printf '%06d' "$s")"
+    done
+    ln -sfn "$(printf '%06d' "$steps")" "$out/checkpoints/last"; echo "$steps" > "$out/step";;
   "-m trainer eval") echo '{}' > "$(arg --out "$@")";;
   "-m trainer table") echo table > "$(arg --out "$@")";;
   "-m trainer flywheel") ;;
@@ -85,6 +90,9 @@ def test_the_campaign_runs_in_order_and_a_rerun_does_nothing_again(tmp_path):
     again = _work(_campaign(root))
     assert not [c for c in again if "collect" in c or "convert" in c or "relayout" in c]
     assert not [c for c in again if "trainer train" in c or "trainer eval" in c]
+    for variant in ("ftact", "act"):  # the newest, every 1000th and the milestone's stay
+        kept = sorted(p.name for p in (root / "runs/campaign" / variant / "checkpoints").iterdir())
+        assert kept == ["000500", "001000", "last"], kept
 
 
 def test_a_campaign_stopped_after_the_milestone_resumes_the_training(tmp_path):

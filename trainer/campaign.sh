@@ -23,7 +23,10 @@ EPISODES=${EPISODES:-400}
 CHUNK=${CHUNK:-20}
 STEPS=${STEPS:-10000}
 MILESTONES=${MILESTONES:-6000}  # steps with a paired from-Press evaluation on the way to STEPS
-SAVE_FREQ=${SAVE_FREQ:-500}  # about 30 min of fp32 training on 2 cores: what a kill loses
+# A checkpoint every 200 steps: about 25 min of the two runs side by side (7.1-7.8 s a
+# step), the most a session's end loses. Each is about 200 MB with the optimizer, so a
+# run keeps only its newest, every 1000th and the milestones' (prune_checkpoints).
+SAVE_FREQ=${SAVE_FREQ:-200}
 TRIALS=${TRIALS:-100}
 FLYWHEEL_ROUNDS=${FLYWHEEL_ROUNDS:-3}
 FLYWHEEL_RECOVERIES=${FLYWHEEL_RECOVERIES:-20}
@@ -67,8 +70,22 @@ autogroup_nice() { { echo "$1" >/proc/self/autogroup; } 2>/dev/null || true; }
 step_of() {  # the step of a run's newest checkpoint (0: none yet)
     py -c "import sys; from pathlib import Path; from trainer.train import last_step; print(last_step(Path(sys.argv[1])))" "$1"
 }
+prune_checkpoints() {  # run folder: drop the checkpoints nothing will read again
+    local dir newest step
+    [[ -d $1/checkpoints ]] || return 0
+    newest=$(basename "$(readlink "$1/checkpoints/last" || echo none)")
+    for dir in "$1"/checkpoints/[0-9]*; do
+        [[ -d $dir ]] || continue
+        step=$((10#$(basename "$dir")))
+        [[ $(basename "$dir") == "$newest" ]] && continue
+        ((step % 1000 == 0)) && continue
+        [[ " $MILESTONES $STEPS " == *" $step "* ]] && continue
+        rm -rf "$dir"
+    done
+}
 train_to() {  # variant, step: train the variant's run, or resume it, up to that step
     local variant=$1 steps=$2 out=runs/campaign/$1 done_steps resume=()
+    prune_checkpoints "$out"
     done_steps=$(step_of "$out")
     ((done_steps >= steps)) && return 0
     if ((done_steps == 0)); then
