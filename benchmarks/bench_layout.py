@@ -74,12 +74,21 @@ def main() -> None:
                     ms[name].append((time.perf_counter() - t) * 1e3 / n)
     print(f"machine: {platform.node()} {platform.machine()}, {args.threads} torch threads, "
           f"checkpoint {ckpt}")  # fmt: skip
-    print("| way | p50 (ms) | p90 | x channels-last |\n|---|---|---|---|")
-    ref = np.percentile(ms["channels-last weights (the server now)"], 50)
+    print_ways(ms, "channels-last weights (the server now)", "x channels-last", slower=True)
+    print(f"largest difference between the NCHW and channels-last chunks: {diff:.2e}")
+
+
+def print_ways(
+    ms: dict[str, list[float]], ref: str, ratio: str, slower: bool, digits: int = 1
+) -> None:
+    """The ways' p50 and p90 (ms) and each p50 against `ref`'s: as a time ratio (slower) or
+    as a speed-up."""
+    print(f"| way | p50 (ms) | p90 | {ratio} |\n|---|---|---|---|")
+    base = np.percentile(ms[ref], 50)
     for name, v in ms.items():
         p50 = np.percentile(v, 50)
-        print(f"| {name} | {p50:.1f} | {np.percentile(v, 90):.1f} | {p50 / ref:.2f}x |")
-    print(f"largest difference between the NCHW and channels-last chunks: {diff:.2e}")
+        x = p50 / base if slower else base / p50
+        print(f"| {name} | {p50:.{digits}f} | {np.percentile(v, 90):.{digits}f} | {x:.2f}x |")
 
 
 def backward(args) -> None:
@@ -109,11 +118,7 @@ def backward(args) -> None:
                 ms[name].append((time.perf_counter() - t) * 1e3)
     print(f"machine: {platform.node()} {platform.machine()}, {args.threads} torch threads, "
           f"{2 * args.batch} images of 96x128, forward + backward")  # fmt: skip
-    print("| way | p50 (ms) | p90 | x NCHW |\n|---|---|---|---|")
-    ref = np.percentile(ms["NCHW"], 50)
-    for name, v in ms.items():
-        p50 = np.percentile(v, 50)
-        print(f"| {name} | {p50:.0f} | {np.percentile(v, 90):.0f} | {ref / p50:.2f}x |")
+    print_ways(ms, "NCHW", "x NCHW", slower=False, digits=0)
 
 
 if __name__ == "__main__":

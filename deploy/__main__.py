@@ -240,14 +240,10 @@ def demo(
     router_port: Annotated[int, typer.Option(help="Zenoh router port on loopback.")] = 7447,
 ) -> None:
     """The main job: the embedded stack, a REST-triggered PnR recovery, live stages, a summary."""
-    from dataclasses import replace
-
-    from deploy.demo import DemoOptions, run_demo
+    from deploy.demo import SHIPPED, DemoOptions, run_demo
 
     setup_logging("warning")
-    opts = DemoOptions(out, runs, checkpoint, seed, port, router_port)
-    if shipped is not None:
-        opts = replace(opts, shipped=shipped)
+    opts = DemoOptions(out, runs, checkpoint, seed, port, router_port, shipped=shipped or SHIPPED)
     sys.exit(run_demo(opts, Console()))
 
 

@@ -76,8 +76,8 @@ prune_checkpoints() {  # run folder: drop the checkpoints nothing will read agai
     newest=$(basename "$(readlink "$1/checkpoints/last" || echo none)")
     for dir in "$1"/checkpoints/[0-9]*; do
         [[ -d $dir ]] || continue
-        step=$((10#$(basename "$dir")))
         [[ $(basename "$dir") == "$newest" ]] && continue
+        step=$((10#$(basename "$dir")))
         ((step % 1000 == 0)) && continue
         [[ " $MILESTONES $STEPS " == *" $step "* ]] && continue
         rm -rf "$dir"
@@ -99,6 +99,10 @@ train_to() {  # variant, step: train the variant's run, or resume it, up to that
         --variant "$variant" --preset small --steps "$steps" --save-freq "$SAVE_FREQ" \
         --out "$out" "${resume[@]}" >>"$LOG/train_$variant.log" 2>&1
 }
+# From Press a policy has 30 s of sim time after the handover: the demonstrations' press
+# and place take 11-12 s (the whole task's 45 s is 2.4x its 19 s; this is 2.6x), and a
+# policy that fails would otherwise hold each trial for 45 s.
+FROM_PRESS=(--from-stage press --split trained --max-sim-s 30)
 evaluate() {  # folder, name, step, then eval's own options
     local dir=$1 name=$2 step=$3 out=$1/$2.json
     shift 3
@@ -123,17 +127,14 @@ for m in $MILESTONES $STEPS; do
     wait "$act"
     autogroup_nice 0
     if ((m < STEPS)); then
-        evaluate "runs/campaign/evals_$m" from_press "$m" --from-stage press --split trained --max-sim-s 30
+        evaluate "runs/campaign/evals_$m" from_press "$m" "${FROM_PRESS[@]}"
         py -m trainer table --evals "runs/campaign/evals_$m" --out "runs/campaign/RESULTS_$m.md" \
             >>"$LOG/table.log" 2>&1 || say "the table at step $m failed (runs/campaign/table.log)"
     fi
 done
 
 EVALS=runs/campaign/evals
-# From Press a policy has 30 s of sim time after the handover: the demonstrations' press
-# and place take 11-12 s (the whole task's 45 s is 2.4x its 19 s; this is 2.6x), and a
-# policy that fails would otherwise hold each trial for 45 s.
-evaluate "$EVALS" from_press "$STEPS" --from-stage press --split trained --max-sim-s 30
+evaluate "$EVALS" from_press "$STEPS" "${FROM_PRESS[@]}"
 evaluate "$EVALS" trained "$STEPS" --split trained
 evaluate "$EVALS" untrained "$STEPS" --split untrained
 say "table"

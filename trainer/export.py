@@ -24,7 +24,7 @@ def export_checkpoint(checkpoint: Path, out: Path, replace: bool = False) -> dic
     import torch
     from safetensors.torch import load_file, save_file
 
-    from trainer.report import training_record
+    from trainer.report import record_folder, training_record
 
     if not (checkpoint / "config.json").is_file() or not (checkpoint / WEIGHTS).is_file():
         raise ValueError(f"{checkpoint} is not a lerobot pretrained_model folder")
@@ -46,9 +46,9 @@ def export_checkpoint(checkpoint: Path, out: Path, replace: bool = False) -> dic
         for k, v in weights.items()
     }
     save_file(stored, tmp / WEIGHTS, metadata={"format": "pt", "exported_dtype": "bfloat16"})
-    run = next((p for p in checkpoint.parents if (p / RECORD).is_file()), None)
+    run = record_folder(checkpoint)  # not None: the record was found there
     for name in ("loss.csv", "loss.png"):
-        if run is not None and (run / name).is_file():
+        if (run / name).is_file():
             shutil.copy2(run / name, tmp / name)
     record = {**record, "exported_from": str(checkpoint), "weights_dtype": "bfloat16"}
     (tmp / RECORD).write_text(json.dumps(record, indent=2))

@@ -10,22 +10,28 @@ from trainer.stats import mcnemar_exact
 STAGES = ("pick", "press", "place")
 
 
+def record_folder(checkpoint: str | Path) -> Path | None:
+    """The folder holding a checkpoint's pnr_train.json: its run (RUN/checkpoints/STEP/
+    pretrained_model), or the checkpoint itself for a shipped model; None if foreign."""
+    p = Path(checkpoint)
+    return next((d for d in (p, *p.parents) if (d / "pnr_train.json").is_file()), None)
+
+
 def training_record(checkpoint: str) -> dict:
     """The run's pnr_train.json (see trainer.train.RunRecord), or {} for foreign checkpoints.
 
     A checkpoint older than the run's newest gets its own step; the run's times then
     describe the run, not this checkpoint, and are left out."""
-    for parent in (Path(checkpoint), *Path(checkpoint).parents):  # a shipped model: itself
-        meta = parent / "pnr_train.json"
-        if meta.is_file():
-            rec = json.loads(meta.read_text())
-            step_file = Path(checkpoint).parent / "training_state" / "training_step.json"
-            if step_file.is_file():
-                step = int(json.loads(step_file.read_text())["step"])
-                if step != rec.get("step"):
-                    rec.update(step=step, run_step=rec.get("step"), train_s=None, wall_s=None)
-            return rec
-    return {}
+    folder = record_folder(checkpoint)
+    if folder is None:
+        return {}
+    rec = json.loads((folder / "pnr_train.json").read_text())
+    step_file = Path(checkpoint).parent / "training_state" / "training_step.json"
+    if step_file.is_file():
+        step = int(json.loads(step_file.read_text())["step"])
+        if step != rec.get("step"):
+            rec.update(step=step, run_step=rec.get("step"), train_s=None, wall_s=None)
+    return rec
 
 
 def record_of(ev: dict) -> dict:

@@ -149,11 +149,16 @@ class RobotRunner:
             "lockstep" if lockstep else "realtime",
         )
 
+    def _realtime_here(self) -> None:
+        """control_rt_priority for the calling thread, once per thread (realtime only)."""
+        tid = threading.get_native_id()
+        if self._rt_priority and tid not in self._rt_threads:
+            self._rt_threads.add(tid)
+            realtime_thread(self._rt_priority)
+
     # ------------------------------------------------------------------ inputs
     def _on_joints(self, msg: JointState, _key: str) -> None:
-        if self._rt_priority and threading.get_native_id() not in self._rt_threads:
-            self._rt_threads.add(threading.get_native_id())  # Zenoh's delivering thread
-            realtime_thread(self._rt_priority)
+        self._realtime_here()  # Zenoh's delivering thread
         with self._lock:
             self._joints = msg
         try:
@@ -271,9 +276,7 @@ class RobotRunner:
 
     # ------------------------------------------------------------------ commands
     def _control_loop(self) -> None:
-        if self._rt_priority:
-            self._rt_threads.add(threading.get_native_id())
-            realtime_thread(self._rt_priority)
+        self._realtime_here()
         try:  # the joint limits chunks are checked against: the robot's own
             self.robot = RobotModel.fetch(self.session, self.rid, self.s.description_timeout_s)
         except Exception as err:  # noqa: BLE001 - no description: nothing may be sent
