@@ -10,6 +10,7 @@ environment (`PNR_<PROCESS>_ZENOH__CONNECT`), as compose does.
 from __future__ import annotations
 
 import json
+import random
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,11 +55,37 @@ def robot_ids(robots: int) -> list[str]:
     return [f"ghost-{i + 1:02d}" for i in range(robots)]
 
 
+_HANDED_OUT: set[int] = set()
+
+
+def _ephemeral_low() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def free_port() -> int:
-    """A loopback port nobody listens on now (for a stack of one's own)."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
+    """A loopback port nobody listens on now (for a stack of one's own).
+
+    Drawn below the kernel's ephemeral range: a port from `bind(0)` is one the kernel also
+    gives the local end of outgoing connections, so a Zenoh session connecting meanwhile
+    could take it before the server meant for it binds (CI at 7e63b54 lost the console's
+    port that way). Random, so concurrent stacks rarely draw alike, checked by binding,
+    and never handed out twice by one process."""
+    low = _ephemeral_low()
+    for _ in range(200):
+        port = random.randrange(max(1024, low - 12000), low)
+        if port in _HANDED_OUT:
+            continue
+        with socket.socket() as sock:
+            try:
+                sock.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        _HANDED_OUT.add(port)
+        return port
+    raise RuntimeError(f"no free loopback port below {low}")
 
 
 def sim_service(

@@ -5,7 +5,6 @@ from __future__ import annotations
 import inspect
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -14,6 +13,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from deploy.stack import free_port  # noqa: F401  (tests and benchmarks import it from here)
 
 ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -65,12 +66,6 @@ def output_after_stop(proc: subprocess.Popen[str]) -> str:
     live process blocks until it exits, which would turn the failure into a hang."""
     stop(proc, timeout=60)
     return proc.stdout.read() if proc.stdout else ""
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def spawn(*args: str, ready: str | None = None, timeout: float = 30.0) -> subprocess.Popen[str]:

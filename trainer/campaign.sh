@@ -47,7 +47,16 @@ for ((first = 0; first < EPISODES; first += CHUNK)); do
     touch "$dir/.done"
 done
 
+# `setsid` gives the campaign its own autogroup, and the scheduler shares the CPU equally
+# between autogroups whatever the processes' nice (sched(7), "The autogroup feature"):
+# at nice 19 the campaign still took half the machine from CI and benchmarks. Conversion
+# and training have no wall-clock deadlines, so they run with the autogroup at nice 19 and
+# yield to any other work; collection and the evaluations (lockstep, with wall-clock
+# limits) keep nice 0.
+autogroup_nice() { { echo "$1" >/proc/self/autogroup; } 2>/dev/null || true; }
+
 ds=data/campaign/ds_ftact
+autogroup_nice 19
 if [[ ! -f $ds/.done ]]; then
     say "convert ftact"
     py -m recorder convert "$EP"/chunk_*/*.mcap --out "$ds" --layout ftact \
@@ -60,13 +69,8 @@ if [[ ! -f data/campaign/ds_act/.done ]]; then  # the same frames without the wr
     py -m recorder relayout "$ds" --out data/campaign/ds_act --layout act >>"$LOG/convert_act.log" 2>&1
     touch data/campaign/ds_act/.done
 fi
+autogroup_nice 0
 
-# `setsid` gives the campaign its own autogroup, and the scheduler shares the CPU equally
-# between autogroups whatever the processes' nice (sched(7), "The autogroup feature"):
-# at nice 19 the campaign still took half the machine from CI and benchmarks. Training has
-# no wall-clock deadlines, so it runs with the autogroup at nice 19 and yields to any other
-# work; collection and the evaluations (lockstep, with wall-clock limits) keep nice 0.
-autogroup_nice() { { echo "$1" >/proc/self/autogroup; } 2>/dev/null || true; }
 step_of() {  # the step of a run's newest checkpoint (0: none yet)
     py -c "import sys; from pathlib import Path; from trainer.train import last_step; print(last_step(Path(sys.argv[1])))" "$1"
 }
