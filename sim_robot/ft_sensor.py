@@ -70,6 +70,9 @@ class FtSensor:
         self.filter = Butterworth2(cutoff_hz, 1 / step_s, 6) if cutoff_hz else None
         self.filtered = np.zeros(6)
         self.bias = np.concatenate([rng.normal(0, 0.3, 3), rng.normal(0, 0.015, 3)])
+        n = self.noise
+        self._drift = np.array([n.force_drift] * 3 + [n.torque_drift] * 3)
+        self._sqrt_step = np.sqrt(step_s)
 
     def start(self, wrench: np.ndarray) -> None:
         self.filtered = np.asarray(wrench, float).copy()
@@ -80,9 +83,7 @@ class FtSensor:
         """One physics step: filter the physical wrench, let the bias wander."""
         w = np.asarray(wrench, float)
         self.filtered = self.filter(w) if self.filter is not None else w.copy()
-        n = self.noise
-        drift = np.array([n.force_drift] * 3 + [n.torque_drift] * 3)
-        self.bias += self.rng.normal(0, 1, 6) * drift * np.sqrt(self.step_s)
+        self.bias += self.rng.normal(0, 1, 6) * self._drift * self._sqrt_step
 
     def read(self) -> tuple[np.ndarray, np.ndarray]:
         """Force, torque as reported: filtered signal + bias + white noise."""

@@ -87,6 +87,15 @@ class GhostSim:
         self.targets = robot.HOME.copy()
         self._ramp_from = self.targets.copy()
         self._ramp_step = SUBSTEPS
+        # views into MjData that every physics step reads (substep runs 500 times a second)
+        d = self.data
+        self._f = d.sensordata[self._f_adr : self._f_adr + 3]
+        self._t = d.sensordata[self._t_adr : self._t_adr + 3]
+        self._rot = d.site_xmat[self.ft_site].reshape(3, 3)
+        self._com = d.subtree_com[self.gripper]
+        self._site_pos = d.site_xpos[self.ft_site]
+        self._weight = np.array([0.0, 0.0, -m.body_subtreemass[self.gripper] * GRAVITY])
+        self._ramp_delta = np.zeros_like(self.targets)
         self.sensor.start(np.concatenate(self.wrench_true()))
         self.sensor.tare()  # a driver tares its wrist sensor, gripper empty, before a task
 
@@ -106,6 +115,7 @@ class GhostSim:
         """This tick's joint targets: reached by a linear ramp over the tick's steps."""
         self._ramp_from = self.data.ctrl[self.act].copy()
         self.targets = np.asarray(q, dtype=float).copy()
+        self._ramp_delta = self.targets - self._ramp_from
         self._ramp_step = 0
         if not self.interpolate:
             self._ramp_step = SUBSTEPS
@@ -115,9 +125,9 @@ class GhostSim:
         if self._ramp_step < SUBSTEPS:
             self._ramp_step += 1
             a = self._ramp_step / SUBSTEPS
-            self.data.ctrl[self.act] = self._ramp_from + (self.targets - self._ramp_from) * a
+            self.data.ctrl[self.act] = self._ramp_from + self._ramp_delta * a
         mujoco.mj_step(self.model, self.data)
-        self.sensor.step(np.concatenate(self.wrench_true()))
+        self.sensor.step(self._wrench_true6())
 
     def step_tick(self) -> None:
         for _ in range(SUBSTEPS):
@@ -134,18 +144,24 @@ class GhostSim:
 
     def wrench_true(self) -> tuple[np.ndarray, np.ndarray]:
         """Site-frame force/torque with the gripper's own weight tared out."""
-        d, m = self.data, self.model
-        f = d.sensordata[self._f_adr : self._f_adr + 3].copy()
-        t = d.sensordata[self._t_adr : self._t_adr + 3].copy()
-        rot = d.site_xmat[self.ft_site].reshape(3, 3)
-        mass = m.body_subtreemass[self.gripper]
-        weight_world = np.array([0.0, 0.0, -mass * GRAVITY])
-        w_site = rot.T @ weight_world
-        r_site = rot.T @ (d.subtree_com[self.gripper] - d.site_xpos[self.ft_site])
+        w = self._wrench_true6()
+        return w[:3], w[3:]
+
+    def _wrench_true6(self) -> np.ndarray:
+        """wrench_true as one 6-vector, from views made at load (once per physics step)."""
+        rot_t = self._rot.T
+        w_site = rot_t @ self._weight
+        r_site = rot_t @ (self._com - self._site_pos)
         # The sensor reads what the arm exerts to hold the gripper: minus its weight.
-        f_static = -w_site
-        t_static = -np.cross(r_site, w_site)
-        return f - f_static, t - t_static
+        # (-cross(r, w) by components: np.cross costs more than the rest together.)
+        r0, r1, r2 = r_site.tolist()
+        w0, w1, w2 = w_site.tolist()
+        out = np.empty(6)
+        out[:3] = self._f + w_site
+        out[3] = self._t[0] + (r1 * w2 - r2 * w1)
+        out[4] = self._t[1] + (r2 * w0 - r0 * w2)
+        out[5] = self._t[2] + (r0 * w1 - r1 * w0)
+        return out
 
     def wrench(self) -> tuple[np.ndarray, np.ndarray]:
         """What the sensor reports: filtered reading + bias drift + white noise."""

@@ -71,6 +71,26 @@ def test_wrench_is_tared_and_noisy():
     assert 0.03 < s[:, 0].std() < 0.3  # white noise is there (MuJoCo adds none)
 
 
+def test_the_tared_wrench_is_the_gravity_formula_after_a_reload():
+    """wrench_true reads views of MjData made at load (it runs every physics step): the
+    same numbers as the formula read afresh, also after load() made a new MjData."""
+    sim = GhostSim(lying_scenario("water_500"))
+    sim.load(lying_scenario("can_350"))
+    script = PnrScript(sim)
+    script.pick()
+    d, m = sim.data, sim.model
+    rot = d.site_xmat[sim.ft_site].reshape(3, 3)
+    w_site = rot.T @ np.array([0.0, 0.0, -m.body_subtreemass[sim.gripper] * 9.81])
+    r_site = rot.T @ (d.subtree_com[sim.gripper] - d.site_xpos[sim.ft_site])
+    f_adr, t_adr = m.sensor_adr[m.sensor("ft_force").id], m.sensor_adr[m.sensor("ft_torque").id]
+    force, torque = sim.wrench_true()
+    np.testing.assert_array_equal(force, d.sensordata[f_adr : f_adr + 3] + w_site)
+    np.testing.assert_array_equal(
+        torque, d.sensordata[t_adr : t_adr + 3] + np.cross(r_site, w_site)
+    )
+    assert np.linalg.norm(force) > 2.0  # it holds the can
+
+
 def test_holding_a_bottle_adds_its_weight_and_the_press_shows_a_transient():
     sim = GhostSim(lying_scenario("water_500"))
     log: list[np.ndarray] = []
