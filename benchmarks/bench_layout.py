@@ -15,7 +15,7 @@ observation). Also the largest difference between the layouts' chunks.
 `--backward`: what the layout would give training instead, the small preset's backbone
 (ResNet18 to layer4, as lerobot's ACT uses it) forward and backward over a batch's
 images (two cameras, 96x128), NCHW against channels-last weights with NCHW and with
-channels-last inputs, alternated.
+channels-last inputs, and NCHW weights with channels-last inputs, alternated.
 """
 
 from __future__ import annotations
@@ -107,6 +107,12 @@ def backward(args) -> None:
         "NCHW": (nchw, x),
         "channels-last weights, NCHW inputs": (cl, x),
         "channels-last weights and inputs": (cl, x.contiguous(memory_format=torch.channels_last)),
+        # what `trainer train` does: the weights, their gradients and the optimizer's state
+        # stay NCHW (lerobot saves them as they are), the backbone's input turns
+        "NCHW weights, channels-last inputs": (
+            nchw,
+            x.contiguous(memory_format=torch.channels_last),
+        ),
     }
     ms: dict[str, list[float]] = {k: [] for k in ways}
     for i in range(args.chunks + 2):

@@ -157,3 +157,44 @@ def test_step_clock_counts_past_lerobots_rounded_steps():
     clock = StepClock(900, 50)  # resumed at 900, one log line every 50 steps
     printed = ["950", *["1K"] * 10, "2K"]  # 1000..1450 print as 1K, 1500 as 2K
     assert [clock.next(p) for p in printed] == list(range(950, 1501, 50))
+
+
+def test_training_feeds_the_backbone_channels_last_and_the_math_stays(monkeypatch):
+    """trainer.lerobot_train_cl: lerobot-train's backbone reads NHWC images on a CPU (faster
+    convolutions), with NCHW weights (lerobot saves those as they are) and the same
+    features up to rounding."""
+    import torch
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+
+    from trainer import lerobot_train_cl
+
+    cfg = ACTConfig(
+        input_features={
+            "observation.state": PolicyFeature(FeatureType.STATE, (16,)),
+            "observation.images.gripper": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
+        },
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (10,))},
+        device="cpu",
+        pretrained_backbone_weights=None,
+        dim_model=32,
+        n_heads=2,
+        dim_feedforward=64,
+        chunk_size=5,
+        n_action_steps=5,
+    )
+    policy = ACTPolicy(cfg).train()
+    image = torch.randn(2, 3, 32, 32)
+    seen = []
+    policy.model.backbone.conv1.register_forward_pre_hook(lambda _m, a: seen.append(a[0]))
+    before = policy.model.backbone(image)["feature_map"]
+    monkeypatch.setattr(lerobot_train_cl, "_make_policy", lambda *a, **k: policy)
+    assert lerobot_train_cl.make_policy() is policy
+    after = policy.model.backbone(image)["feature_map"]
+    assert seen[-1].is_contiguous(memory_format=torch.channels_last)
+    assert not seen[0].is_contiguous(memory_format=torch.channels_last)
+    assert all(p.is_contiguous() for p in policy.parameters())  # what safetensors saves
+    torch.testing.assert_close(after, before, rtol=1e-4, atol=1e-5)
+    after.sum().backward()
+    assert all(p.grad is None or p.grad.is_contiguous() for p in policy.parameters())
