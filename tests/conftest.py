@@ -45,6 +45,37 @@ def pytest_collection_modifyitems(config, items) -> None:
             item.add_marker(pytest.mark.e2e)
 
 
+# `PNR_TEST_CPU_LOG=FILE`: each test's CPU seconds (the worker and every process below
+# it, reaped or alive) appended to FILE as JSON lines; benchmarks/bench_suite.py reads it.
+CPU_LOG = os.environ.get("PNR_TEST_CPU_LOG")
+
+
+def _cpu_below_here() -> float:
+    """CPU seconds of this process, the children it reaped and those still alive."""
+    import psutil
+
+    me = psutil.Process()
+    total = sum(me.cpu_times()[:4])
+    for proc in me.children(recursive=True):
+        try:
+            total += sum(proc.cpu_times()[:4])
+        except psutil.Error:
+            pass  # gone: its parent's children times hold it once reaped
+    return total
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    if not CPU_LOG:
+        yield
+        return
+    cpu, wall = _cpu_below_here(), time.monotonic()
+    yield
+    row = {"test": item.nodeid, "cpu_s": _cpu_below_here() - cpu, "wall_s": time.monotonic() - wall}
+    with open(CPU_LOG, "a") as log:  # one short append per test: whole lines across workers
+        log.write(json.dumps(row) + "\n")
+
+
 def _source_with_helpers(fn, module, seen: set | None = None) -> str:
     """fn's source and that of the functions of its module it calls, transitively."""
     seen = set() if seen is None else seen
