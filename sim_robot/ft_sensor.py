@@ -36,21 +36,22 @@ class Butterworth2:
         k = np.tan(np.pi * cutoff_hz / rate_hz)
         q = 1 / np.sqrt(2.0)
         norm = 1 / (1 + k / q + k * k)
-        self.b = np.array([k * k * norm, 2 * k * k * norm, k * k * norm])
-        self.a = np.array([2 * (k * k - 1) * norm, (1 - k / q + k * k) * norm])
-        self.x = np.zeros((2, channels))
-        self.y = np.zeros((2, channels))
+        self.b = (float(k * k * norm), float(2 * k * k * norm), float(k * k * norm))
+        self.a = (float(2 * (k * k - 1) * norm), float((1 - k / q + k * k) * norm))
+        # the last two inputs and outputs, newest first (swapped, not copied: once per step)
+        self.x0, self.x1 = np.zeros(channels), np.zeros(channels)
+        self.y0, self.y1 = np.zeros(channels), np.zeros(channels)
 
     def reset(self, value: np.ndarray) -> None:
         """Start at rest on `value` (no start-up transient)."""
-        self.x[:] = value
-        self.y[:] = value
+        for state in (self.x0, self.x1, self.y0, self.y1):
+            state[:] = value
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        b, a = self.b, self.a
-        y = b[0] * x + b[1] * self.x[0] + b[2] * self.x[1] - a[0] * self.y[0] - a[1] * self.y[1]
-        self.x[1], self.x[0] = self.x[0], x
-        self.y[1], self.y[0] = self.y[0], y
+        (b0, b1, b2), (a0, a1) = self.b, self.a
+        y = b0 * x + b1 * self.x0 + b2 * self.x1 - a0 * self.y0 - a1 * self.y1
+        self.x1, self.x0 = self.x0, np.array(x, float)
+        self.y1, self.y0 = self.y0, y
         return y
 
 

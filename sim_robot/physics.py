@@ -69,8 +69,10 @@ class GhostSim:
         self.vadr = np.array([m.jnt_dofadr[m.joint(j.name).id] for j in robot.JOINTS])
         self.act = np.array([m.actuator(f"act_{j.name}").id for j in robot.JOINTS])
         self.ft_site = m.site(robot.FT_SITE).id
+        self.tool_site = m.site(robot.TOOL_SITE).id
         self.gripper = m.body(robot.GRIPPER_BODY).id
         self.bottle_ids = [m.body(b.name).id for b in scenario.bottles]
+        self._entity = [entity_of(m, g) for g in range(m.ngeom)]  # each contact's parties
         self._f_adr = m.sensor_adr[m.sensor("ft_force").id]
         self._t_adr = m.sensor_adr[m.sensor("ft_torque").id]
         self.rng = np.random.default_rng(
@@ -173,7 +175,7 @@ class GhostSim:
 
     # ------------------------------------------------------------------ truth
     def tool_position(self) -> np.ndarray:
-        return self.data.site(robot.TOOL_SITE).xpos.copy()
+        return self.data.site_xpos[self.tool_site].copy()  # by id: data.site(name) is 0.4 ms
 
     def bottle_pose(self, i: int) -> tuple[np.ndarray, np.ndarray, float]:
         """Position, quaternion (w,x,y,z) and tilt (deg from vertical) of bottle i."""
@@ -193,7 +195,7 @@ class GhostSim:
         m, d = self.model, self.data
         for i in range(d.ncon):
             c = d.contact[i]
-            a, b = entity_of(m, c.geom1), entity_of(m, c.geom2)
+            a, b = self._entity[c.geom1], self._entity[c.geom2]
             if a == b:
                 continue
             mujoco.mj_contactForce(m, d, i, f6)
