@@ -5,6 +5,7 @@ from __future__ import annotations
 import inspect
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -161,20 +162,31 @@ def session(router):
 
 
 @pytest.fixture(scope="session")
-def checkpoint(tmp_path_factory) -> Path:
-    """A tiny FTACT checkpoint trained by stock lerobot-train on two synthetic episodes,
-    built once per test run (tests copy it before they change anything in it; its
-    dataset is `checkpoint.parents[3] / "ds"`)."""
+def checkpoint(tmp_path_factory, worker_id) -> Path:
+    """A tiny FTACT checkpoint trained by lerobot-train on two synthetic episodes, built
+    once per test run, by the first test worker that needs it (the others wait on a lock
+    for it; tests copy it before they change anything in it; its dataset is
+    `checkpoint.parents[3] / "ds"`)."""
+    import fcntl
+
     from recorder.convert import ConvertOptions, convert
     from tests import synthetic_episode as syn
     from tests.test_trainer import _train
 
-    root = tmp_path_factory.mktemp("policy")
-    srcs = [syn.write_episode(root / f"ep{i}.mcap", 2.0, seed=i) for i in range(2)]
-    convert(srcs, ConvertOptions(out=root / "ds", image_size=(32, 32), progress=False))
-    proc = _train(
-        "--dataset", str(root / "ds"), "--variant", "ftact", "--preset", "tiny",
-        "--out", str(root / "run"),
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return root / "run" / "checkpoints" / "last" / "pretrained_model"
+    base = tmp_path_factory.getbasetemp()
+    root = (base if worker_id == "master" else base.parent) / "policy"  # the run's, shared
+    with open(f"{root}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        ckpt = root / "run" / "checkpoints" / "last" / "pretrained_model"
+        if not (root / ".done").is_file():
+            shutil.rmtree(root, ignore_errors=True)  # a worker that failed half-way
+            root.mkdir()
+            srcs = [syn.write_episode(root / f"ep{i}.mcap", 2.0, seed=i) for i in range(2)]
+            convert(srcs, ConvertOptions(out=root / "ds", image_size=(32, 32), progress=False))
+            proc = _train(
+                "--dataset", str(root / "ds"), "--variant", "ftact", "--preset", "tiny",
+                "--out", str(root / "run"),
+            )  # fmt: skip
+            assert proc.returncode == 0, proc.stderr[-2000:]
+            (root / ".done").touch()
+    return ckpt
