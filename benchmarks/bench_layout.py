@@ -107,8 +107,9 @@ def backward(args) -> None:
         "NCHW": (nchw, x),
         "channels-last weights, NCHW inputs": (cl, x),
         "channels-last weights and inputs": (cl, x.contiguous(memory_format=torch.channels_last)),
-        # what `trainer train` does: the weights, their gradients and the optimizer's state
-        # stay NCHW (lerobot saves them as they are), the backbone's input turns
+        # the one that needs no change to how lerobot saves a checkpoint: weights, their
+        # gradients and the optimizer's state stay NCHW, only the backbone's input turns
+        # (tried in lerobot-train, 2026-12-18: 0.91-0.97x, see docs/BENCHMARKS.md)
         "NCHW weights, channels-last inputs": (
             nchw,
             x.contiguous(memory_format=torch.channels_last),

@@ -5,9 +5,7 @@
 For each preset: a dataset at the preset's image size (synthetic episodes, or
 --dataset), then (1) `trainer train` (stock lerobot-train underneath), steps/s from
 the arrival times of its log lines after the first (start-up, dataset load and the
-first batches excluded), and with `--stock` the same on stock lerobot-train (our
-trainer feeds the backbone channels-last images on a CPU, trainer/lerobot_train_cl.py);
-(2) a bare loop in this process with lerobot's own parts on
+first batches excluded); (2) a bare loop in this process with lerobot's own parts on
 the same data and config: LeRobotDataset with the action chunk's delta timestamps,
 a shuffled DataLoader with the preset's workers and batch size, ACTPolicy, lerobot's
 pre-processor, AdamW, forward/backward/clip/step. Ratio = (1) / (2). Then CPU
@@ -28,11 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.bench_policy import make_checkpoint, raw_predict, synthetic_dataset
-from trainer import train as train_module
 from trainer.presets import PRESETS
 from trainer.train import LOSS_LINE, TrainRequest, parse_step, train, use_amp
-
-STOCK = "lerobot.scripts.lerobot_train"
 
 
 def dataset_for(work: Path, preset: str) -> Path:
@@ -128,12 +123,6 @@ def main() -> None:
     ap.add_argument("--dataset", type=Path, help="use this dataset for `small` instead")
     ap.add_argument("--chunks", type=int, default=30, help="inference repetitions")
     ap.add_argument("--amp", default="auto", help="mixed precision as `trainer train --amp`")
-    ap.add_argument(
-        "--stock",
-        action="store_true",
-        help="also time `trainer train` on stock lerobot-train (NCHW backbone)",
-    )
-    ap.add_argument("--no-inference", action="store_true", help="time training only")
     args = ap.parse_args()
     import torch
 
@@ -152,31 +141,16 @@ def main() -> None:
             ours, ckpt = trainer_rate(
                 ds, preset, steps + log_every, work / f"run_{preset}", log_every, args.amp
             )
-            if args.stock:
-                ours_module, train_module.LEROBOT_TRAIN = train_module.LEROBOT_TRAIN, STOCK
-                try:
-                    stock, _ = trainer_rate(
-                        ds, preset, steps + log_every, work / f"stock_{preset}", log_every, args.amp
-                    )
-                finally:
-                    train_module.LEROBOT_TRAIN = ours_module
-                print(f"{preset}: trainer {ours:.3f} steps/s, on stock lerobot-train "
-                      f"{stock:.3f} steps/s: {ours / stock:.2f}x", flush=True)  # fmt: skip
             bare = bare_rate(ds, preset, steps, warmup=max(2, log_every), amp=amp)
-            lat = [] if args.no_inference else raw_predict(ckpt, args.chunks, "cpu", threads=None)
+            lat = raw_predict(ckpt, args.chunks, "cpu", threads=None)
             rows.append((preset, ours, bare, lat))
             print(
                 f"{preset}: trainer {ours:.3f} steps/s, bare lerobot loop {bare:.3f} steps/s, "
-                f"ratio {ours / bare:.2f}x"
-                + (
-                    f"; inference p50 {np.percentile(lat, 50):.1f} ms "
-                    f"p99 {np.percentile(lat, 99):.1f} ms per chunk"
-                    if lat
-                    else ""
-                ),  # fmt: skip
+                f"ratio {ours / bare:.2f}x; inference p50 {np.percentile(lat, 50):.1f} ms "
+                f"p99 {np.percentile(lat, 99):.1f} ms per chunk",
                 flush=True,
             )
-        if "paper" not in args.presets and not args.no_inference:
+        if "paper" not in args.presets:
             lat = raw_predict(make_checkpoint(work / "paper", "paper"), args.chunks, "cpu", None)
             print(
                 f"paper: inference on CPU p50 {np.percentile(lat, 50):.1f} ms p99 "

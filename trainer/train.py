@@ -2,10 +2,9 @@
 
 The variant is the dataset's layout (see recorder/convert.py): FTACT trains on an
 `ftact` dataset (joints + wrench in observation.state), the ACT baseline on an `act`
-dataset. lerobot runs as its own process (`python -m trainer.lerobot_train_cl`: stock
-lerobot-train, whose backbone reads channels-last images on a CPU) so its checkpoints,
-processors and resume logic are exactly upstream's; we read its log lines for the loss
-curve (CSV + PNG, refreshed as training goes).
+dataset. lerobot runs as its own process (`python -m lerobot.scripts.lerobot_train`)
+so its checkpoints, processors and resume logic are exactly upstream's; we read its
+log lines for the loss curve (CSV + PNG, refreshed as training goes).
 """
 
 from __future__ import annotations
@@ -26,7 +25,6 @@ from trainer.seeds import dataset_scenarios, merge
 VARIANT_LAYOUT = {"ftact": ("ftact", "ftact_env"), "act": ("act",)}
 LOSS_LINE = re.compile(r"step:(\S+) .*?\bloss:([0-9.eE+-]+)")
 STEP_TIME = re.compile(r"\bupdt_s:([0-9.eE+-]+) data_s:([0-9.eE+-]+)")  # means since last line
-LEROBOT_TRAIN = "trainer.lerobot_train_cl"  # stock lerobot-train, channels-last on a CPU
 IMAGENET_FILE = "resnet18-f37072fd.pth"  # torchvision's ResNet18 IMAGENET1K_V1 weights
 
 
@@ -215,7 +213,7 @@ def train(req: TrainRequest, echo=print) -> Path:
     device = req.device or default_device()
     amp = use_amp(req.amp, device)
     args = lerobot_args(req, preset, device, layout, amp)
-    cmd = [sys.executable, "-m", LEROBOT_TRAIN, *args]
+    cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_train", *args]
     start = last_step(req.out) if req.resume else 0
     curve = LossCurve(req.out, start)  # lerobot creates req.out; the curve's files follow
     record = RunRecord(
