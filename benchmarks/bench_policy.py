@@ -134,7 +134,8 @@ def camera_jpegs() -> dict[str, bytes]:
 def server_path(ckpt: Path, n: int, threads: int = 2, warmup: int = 2) -> dict[str, np.ndarray]:
     """The server's inference path (services.policy_server.checkpoint.LoadedPolicy) stage
     by stage, alternated with raw lerobot on the same preprocessed-to-be tensors in this
-    process, so both meet the same machine load: ms per chunk for each stage."""
+    process, so both meet the same machine load, each going first in every other pair:
+    ms per chunk for each stage."""
     import torch
 
     from services.policy_server.checkpoint import LoadedPolicy, Observation
@@ -149,7 +150,8 @@ def server_path(ckpt: Path, n: int, threads: int = 2, warmup: int = 2) -> dict[s
              "chunk checks", "server total", "raw lerobot")  # fmt: skip
     out: dict[str, list[float]] = {k: [] for k in names}
     lo, hi = np.full(10, -10.0), np.full(10, 10.0)
-    for i in range(n + warmup):
+
+    def server() -> list[float]:
         # new bytes objects: a new frame, so the decode cache misses as it does per chunk
         obs.images = {c: bytes(bytearray(b)) for c, b in jpegs.items()}
         t = [time.perf_counter()]
@@ -164,18 +166,32 @@ def server_path(ckpt: Path, n: int, threads: int = 2, warmup: int = 2) -> dict[s
             t.append(time.perf_counter())
         check_chunk(chunk, chunk[0], 10.0, 0.05, lo, hi)
         t.append(time.perf_counter())
+        nonlocal raw_in
         if raw_in is None:
             raw_in = {k: (v.clone() if hasattr(v, "clone") else v) for k, v in batch.items()}
+        return t
+
+    def raw() -> float:
         r0 = time.perf_counter()
         with torch.inference_mode():  # raw: lerobot alone on the same observation tensors
             pol.post(pol.policy.predict_action_chunk(pol.pre(dict(raw_in))))
-        r1 = time.perf_counter()
+        return time.perf_counter() - r0
+
+    server()  # raw's inputs
+    for i in range(n + warmup):
+        # Whichever of the two runs first in a pair is slower (by 4-8% at the paper size,
+        # measured 2026-12-18): the order alternates, so neither side carries it.
+        if i % 2 == 0:
+            t, r = server(), raw()
+        else:
+            r = raw()
+            t = server()
         if i < warmup:
             continue
         for k, a, b in zip(names[:5], t, t[1:], strict=False):
             out[k].append((b - a) * 1e3)
         out["server total"].append((t[-1] - t[0]) * 1e3)
-        out["raw lerobot"].append((r1 - r0) * 1e3)
+        out["raw lerobot"].append(r * 1e3)
     return {k: np.array(v) for k, v in out.items()}
 
 
