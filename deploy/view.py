@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import logging
-import threading
 import time
 
 import foxglove
@@ -36,29 +35,27 @@ class LiveView:
 
     def __init__(self, z: zenoh.Session, rid: str, host: str, port: int):
         self.rid = keys.check_id(rid)
-        self.server = foxglove.start_server(name=f"pnr {rid}", host=host, port=port)
-        self.port = self.server.port
-        self.frames = RobotFrames()
-        self.lock = threading.Lock()
-        self.channels: dict[str, foxglove.Channel] = {}
+        # Every channel exists before the server does: one made on a topic's first sample
+        # while a client was connecting was advertised to it and then refused its
+        # subscription ("unknown channel", foxglove-sdk; CI at c719c97 saw it).
+        self.channels = {
+            t.key(self.rid): foxglove.Channel(
+                t.key(self.rid), schema=_schema(t.model), message_encoding="json"
+            )
+            for t in keys.TOPICS
+        }
         self.tf = foxglove.Channel(
             "/tf", schema=_schema(f3.FrameTransforms), message_encoding="json"
         )
         self.scene = foxglove.Channel(
             "/scene", schema=_schema(f3.SceneUpdate), message_encoding="json"
         )
+        self.server = foxglove.start_server(name=f"pnr {rid}", host=host, port=port)
+        self.port = self.server.port
+        self.frames = RobotFrames()
         self.rejected = 0
         self._shapes_at = 0.0
         self.sub = z.declare_subscriber(f"robot/{self.rid}/**", self._on_sample)
-
-    def _channel(self, key: str, model: type[s.Message]) -> foxglove.Channel:
-        with self.lock:
-            ch = self.channels.get(key)
-            if ch is None:
-                ch = self.channels[key] = foxglove.Channel(
-                    key, schema=_schema(model), message_encoding="json"
-                )
-            return ch
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -74,7 +71,7 @@ class LiveView:
                 log.warning("rejected %s: %s", key, err)
             return
         now = time.time_ns()
-        self._channel(key, topic.model).log(s.encode(msg), log_time=now)
+        self.channels[key].log(s.encode(msg), log_time=now)
         if isinstance(msg, s.JointState):
             self.tf.log(s.encode(self.frames.transforms(msg.position, now)), log_time=now)
             if time.monotonic() - self._shapes_at >= SHAPES_EVERY_S:

@@ -17,10 +17,10 @@ RID = "ghost-01"
 
 
 def test_a_foxglove_client_sees_the_live_robot(router):
+    """The viewer connects before the robot runs (as one that opens Foxglove first): every
+    channel is advertised at once and its subscriptions hold when the messages come."""
     port = free_port()
     procs = [
-        spawn("-m", "sim_robot", "--connect", router, "--clock", "realtime", "--no-cameras",
-              "--scenario", "3", ready="ready", timeout=90),
         spawn("-m", "deploy", "view", "--connect", router, "--port", str(port), ready="ready",
               timeout=60),
     ]  # fmt: skip
@@ -42,6 +42,9 @@ def test_a_foxglove_client_sees_the_live_robot(router):
         wanted = [{"id": sid, "channelId": channels[t]["id"]} for sid, t in subs.items()]
         ws.send(json.dumps({"op": "subscribe", "subscriptions": wanted}))
         got: dict[str, list[bytes]] = {t: [] for t in subs.values()}
+        robot = ["--clock", "realtime", "--no-cameras", "--scenario", "3"]
+        procs.append(spawn("-m", "sim_robot", "--connect", router, *robot, ready="ready",
+                           timeout=90))  # fmt: skip
 
         def shapes_seen() -> bool:  # the robot's shapes come every 2 s
             return any(b'"robot/' in m for m in got["/scene"])
