@@ -37,7 +37,7 @@ class LiveView:
         self.rid = keys.check_id(rid)
         # Every channel exists before the server does: one made on a topic's first sample
         # while a client was connecting was advertised to it and then refused its
-        # subscription ("unknown channel", foxglove-sdk; CI at c719c97 saw it).
+        # subscription ("unknown channel", foxglove-sdk; CI at ec0a6ad saw it).
         self.channels = {
             t.key(self.rid): foxglove.Channel(
                 t.key(self.rid), schema=_schema(t.model), message_encoding="json"
