@@ -145,7 +145,6 @@ def server_path(ckpt: Path, n: int, threads: int = 2, warmup: int = 2) -> dict[s
     pol = LoadedPolicy(ckpt, "cpu")
     jpegs = camera_jpegs()
     obs = Observation(tick=0, joints=[0.0] * 10, force=[0.0] * 3, torque=[0.0] * 3, images={})
-    raw_in = None
     names = ("decode + observation", "preprocess", "predict_action_chunk", "postprocess",
              "chunk checks", "server total", "raw lerobot")  # fmt: skip
     out: dict[str, list[float]] = {k: [] for k in names}
@@ -166,9 +165,6 @@ def server_path(ckpt: Path, n: int, threads: int = 2, warmup: int = 2) -> dict[s
             t.append(time.perf_counter())
         check_chunk(chunk, chunk[0], 10.0, 0.05, lo, hi)
         t.append(time.perf_counter())
-        nonlocal raw_in
-        if raw_in is None:
-            raw_in = {k: (v.clone() if hasattr(v, "clone") else v) for k, v in batch.items()}
         return t
 
     def raw() -> float:
@@ -177,7 +173,9 @@ def server_path(ckpt: Path, n: int, threads: int = 2, warmup: int = 2) -> dict[s
             pol.post(pol.policy.predict_action_chunk(pol.pre(dict(raw_in))))
         return time.perf_counter() - r0
 
-    server()  # raw's inputs
+    obs.images = dict(jpegs)
+    with torch.inference_mode():  # raw's inputs: the same observation's tensors, made once
+        raw_in = {k: (v.clone() if hasattr(v, "clone") else v) for k, v in pol.batch(obs).items()}
     for i in range(n + warmup):
         # Whichever of the two runs first in a pair is slower (by 4-8% at the paper size,
         # measured 2026-12-18): the order alternates, so neither side carries it.

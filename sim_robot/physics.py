@@ -98,7 +98,7 @@ class GhostSim:
         self._site_pos = d.site_xpos[self.ft_site]
         self._weight = np.array([0.0, 0.0, -m.body_subtreemass[self.gripper] * GRAVITY])
         self._ramp_delta = np.zeros_like(self.targets)
-        self.sensor.start(np.concatenate(self.wrench_true()))
+        self.sensor.start(self._wrench_true6())
         self.sensor.tare()  # a driver tares its wrist sensor, gripper empty, before a task
 
     @property
