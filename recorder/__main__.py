@@ -232,12 +232,17 @@ def convert(
     crf: Annotated[int, typer.Option(help="Video quality (lower is better, larger).")] = 23,
     gop: Annotated[int, typer.Option(help="Keyframe interval (2: fast random access).")] = 2,
     robot_id: RobotIdOpt = None,
+    checkpoint_every: Annotated[
+        int,
+        typer.Option(min=1, help="Finalize the dataset every N episodes: a kill loses at most N."),
+    ] = 20,
     progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
 ) -> None:
     """Convert MCAP episodes to a LeRobotDataset v3.0 at 50 fps (zero-order hold).
 
     Appends to an existing dataset; files already in it (same sha256) are skipped,
-    so rerunning an interrupted conversion resumes it without duplicates.
+    so rerunning an interrupted conversion resumes it without duplicates. Even after a
+    SIGKILL it resumes from the last checkpoint (every --checkpoint-every episodes).
     """
     from recorder.convert import ConvertOptions, print_report
     from recorder.convert import convert as do_convert
@@ -263,6 +268,7 @@ def convert(
         gop=gop,
         robot_id=robot_id,
         progress=progress,
+        checkpoint_every=checkpoint_every,
     )
     try:
         report = do_convert(episodes, opts)

@@ -9,7 +9,9 @@ Every layout also carries both cameras, `action`, per-frame `stage` (the
 supervisor's detectors) and `stage_truth` (sim judge, -1 without truth).
 Our per-episode metadata (source file and its sha256, operator, scenario, bottles,
 outcome, stage times, label agreement) is in meta/pnr_episodes.jsonl; an input
-whose sha256 is already listed there is not converted again (append, resume).
+whose sha256 is already listed there is not converted again (append, resume). The
+dataset is finalized every `checkpoint_every` episodes (recorder.checkpoint), so a
+conversion killed outright resumes from there instead of from nothing.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from recorder import checkpoint
 from recorder.align import CAMERAS, Aligned, Episode, EpisodeError, align, load_episode
 from recorder.dataset_format import (
     DATASET_FILE,
@@ -60,6 +63,9 @@ class ConvertOptions:
     gop: int = 2  # keyframe interval: lerobot's default, for fast random access in training
     robot_id: str | None = None
     progress: bool = True
+    # Finalize (recorder.checkpoint) every this many episodes: a kill loses at most these.
+    # Each finalize starts new parquet and video files; 20 keeps 400 episodes in 20 of each.
+    checkpoint_every: int = 20
 
 
 @dataclass
@@ -111,6 +117,7 @@ class Converter:
         self.ds = None
         self.done: dict[str, dict] = {}  # sha256 -> episode record
         self._pool = ThreadPoolExecutor(max_workers=2)
+        self._since_checkpoint = 0  # episodes saved since the dataset was last finalized
         self._open_existing()
 
     # ------------------------------------------------------------------ dataset
@@ -131,6 +138,21 @@ class Converter:
             shutil.rmtree(root)
             return
         problem = self._check_consistent(len(records))
+        if problem:  # killed before a finalize: back to the last checkpoint if there is one
+            n = checkpoint.roll_back(root)
+            if n is not None:
+                self._keep_records(n)
+                log.warning(
+                    "%s: %s; rolled back to its checkpoint of %d episodes, converting the "
+                    "other %d again",
+                    root,
+                    problem,
+                    n,
+                    len(records) - n,
+                )
+                problem = self._check_consistent(n) if n else "no episodes at its checkpoint"
+            if not problem:
+                records = records[:n]
         if problem:
             aside = root.with_name(f"{root.name}.broken-{time.strftime('%Y%m%d-%H%M%S')}")
             log.warning("%s: %s; moved to %s, reconverting its sources", root, problem, aside)
@@ -138,6 +160,14 @@ class Converter:
             self.rebuild_from = [source_file(r["source"]) for r in records]
             return
         self.done = {r["sha256"]: r for r in records}
+        if checkpoint.episodes(root) != len(records):  # e.g. a relayout's output
+            checkpoint.save(root, len(records))
+
+    def _keep_records(self, n: int) -> None:
+        """Cut our episode records back to the first `n` (a roll back)."""
+        path = self.opts.out / EPISODES_FILE
+        lines = path.read_text().splitlines(keepends=True)
+        path.write_text("".join(lines[:n]))
 
     def _read_records(self) -> list[dict]:
         path = self.opts.out / EPISODES_FILE
@@ -215,11 +245,17 @@ class Converter:
             )
         return self.ds
 
-    def finish(self) -> None:
-        self._pool.shutdown(wait=True)
+    def save_checkpoint(self) -> None:
+        """Finalize what is written so far: a kill from now on loses only what follows."""
         if self.ds is not None:
             self.ds.finalize()
             self.ds = None
+            checkpoint.save(self.opts.out, len(self.done))
+        self._since_checkpoint = 0
+
+    def finish(self) -> None:
+        self._pool.shutdown(wait=True)
+        self.save_checkpoint()
 
     # ------------------------------------------------------------------ episodes
     def convert_file(self, path: Path, sha: str, on_frames=None) -> FileResult:
@@ -252,6 +288,9 @@ class Converter:
             f.flush()
             os.fsync(f.fileno())
         self.done[sha] = record
+        self._since_checkpoint += 1
+        if self._since_checkpoint >= self.opts.checkpoint_every:
+            self.save_checkpoint()
         return FileResult(
             path,
             "converted",

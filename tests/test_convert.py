@@ -14,6 +14,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from recorder import checkpoint
 from recorder.convert import ConvertOptions, convert
 from recorder.dataset_format import EPISODES_FILE, source_file, source_path
 from tests import synthetic_episode as syn
@@ -122,7 +123,7 @@ def test_append_recomputes_stats_and_never_duplicates(tmp_path):
         convert([b], ConvertOptions(out=tmp_path / "ds", layout="act", image_size=SMALL))
 
 
-def _cli_convert(srcs: list[Path], out: Path) -> subprocess.Popen:
+def _cli_convert(srcs: list[Path], out: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(
         [
             sys.executable,
@@ -135,6 +136,7 @@ def _cli_convert(srcs: list[Path], out: Path) -> subprocess.Popen:
             "--image-size",
             "96x128",
             "--no-progress",
+            *extra,
         ],
         cwd=ROOT,
         stdout=subprocess.DEVNULL,
@@ -174,6 +176,64 @@ def test_an_interrupted_conversion_resumes_without_duplicates(tmp_path, how):
     ds = _load(out)
     assert ds.num_episodes == 3 and len(ds) == 3 * 400
     ds[len(ds) - 1]  # the last frame's video decodes
+
+
+def test_a_killed_conversion_resumes_from_its_last_checkpoint(tmp_path):
+    srcs = [syn.write_episode(tmp_path / f"ep{i}.mcap", 8.0, seed=i) for i in range(5)]
+    out = tmp_path / "ds"
+    proc = _cli_convert(srcs, out, "--checkpoint-every", "2")
+    _wait_for_episodes(out, 3)  # the first checkpoint (2 episodes) is behind it
+    proc.send_signal(signal.SIGKILL)
+    assert proc.wait(60) == -signal.SIGKILL
+    records = (out / EPISODES_FILE).read_text().splitlines()
+    assert len(records) < 5, "the conversion finished before it was killed"
+    kept = checkpoint.episodes(out)
+    assert kept is not None and 2 <= kept < len(records)
+    listed = json.loads((out / checkpoint.MANIFEST).read_text())["files"]
+    first = {out / rel: (out / rel).stat().st_mtime_ns for rel in listed}
+    assert any(f.suffix == ".mp4" for f in first) and any(f.suffix == ".parquet" for f in first)
+
+    proc = _cli_convert(srcs, out, "--checkpoint-every", "2")
+    assert proc.wait(180) == 0, proc.stderr.read()
+    err = proc.stderr.read()
+    assert "rolled back to its checkpoint" in err and not list(tmp_path.glob("ds.broken-*"))
+    after = (out / EPISODES_FILE).read_text().splitlines()
+    assert after[:kept] == records[:kept]  # the checkpoint's episodes were not converted again
+    assert all(f.stat().st_mtime_ns == m for f, m in first.items())
+    shas = [json.loads(x)["sha256"] for x in after]
+    assert len(shas) == 5 and len(set(shas)) == 5
+    ds = _load(out)
+    assert ds.num_episodes == 5 and len(ds) == 5 * 400
+    assert [int(ds[i * 400]["episode_index"]) for i in range(5)] == list(range(5))
+    ds[len(ds) - 1]  # the last frame's video decodes
+    assert len(list((out / "data").rglob("*.parquet"))) >= 3  # one set of files per checkpoint
+    from recorder.relayout import relayout
+
+    act = _load(relayout(out, tmp_path / "act", "act"))  # which reads every file
+    assert act.num_episodes == 5 and act[len(act) - 1]["observation.state"].shape == (10,)
+
+
+def test_a_roll_back_restores_the_checkpoint_and_refuses_a_changed_one(tmp_path):
+    root = tmp_path / "ds"
+    files = {
+        "data/chunk-000/file-000.parquet": "a",
+        "meta/info.json": "{1}",
+        "meta/stats.json": "{}",
+        "videos/c/chunk-000/file-000.mp4": "v",
+    }
+    for rel, text in files.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_text(text)
+    checkpoint.save(root, 7)
+    (root / "data/chunk-000/file-001.parquet").write_text("torn")
+    (root / "meta/info.json").write_text("{2}")
+    (root / "meta/tasks.parquet").write_text("new")
+    assert checkpoint.roll_back(root) == 7
+    assert not (root / "data/chunk-000/file-001.parquet").exists()
+    assert not (root / "meta/tasks.parquet").exists()
+    assert (root / "meta/info.json").read_text() == "{1}"
+    (root / "videos/c/chunk-000/file-000.mp4").write_text("changed")
+    assert checkpoint.roll_back(root) is None
 
 
 def test_episode_sources_are_recorded_relative_to_the_repository(tmp_path):
