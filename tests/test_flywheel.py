@@ -46,3 +46,23 @@ def test_one_flywheel_round_turns_an_escalation_into_data_and_a_new_policy(check
     assert again.returncode == 0, again.stderr[-2000:]
     assert len((out / "rounds.jsonl").read_text().splitlines()) == 1  # resumed: nothing redone
     assert "recoveries with policy" not in again.stdout
+
+
+@pytest.mark.timeout(600)
+def test_a_fine_tune_killed_midway_goes_on_to_its_planned_step(checkpoint, tmp_path):
+    from trainer.flywheel import FlywheelRequest, finetune, prepare
+    from trainer.train import TrainRequest, last_step, train
+
+    req = FlywheelRequest(checkpoint, checkpoint.parents[3] / "ds", tmp_path, finetune_steps=6)
+    ds, run = prepare(req)
+    start = last_step(run)
+    plan = tmp_path / "round_0" / "finetune.json"
+    plan.parent.mkdir()
+    plan.write_text(json.dumps({"from_step": start, "to_step": start + 6, "train_s_before": 0}))
+    # what a kill leaves: the plan written, a checkpoint halfway there
+    train(TrainRequest(dataset=ds, variant="ftact", preset="tiny", out=run, resume=True,
+                       steps=start + 3), echo=lambda _: None)  # fmt: skip
+    assert last_step(run) == start + 3
+    done = finetune(req, ds, run, plan, echo=lambda _: None)
+    assert done["from_step"] == start and done["to_step"] == start + 6 == last_step(run)
+    assert done["train_s"] > 0  # both parts of the fine-tune, from lerobot's step times

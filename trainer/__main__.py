@@ -115,8 +115,8 @@ def _eval_one(
     first, so an interrupted run can go on with --resume."""
     from rich.progress import Progress
 
-    from trainer.evaluate import EvalRequest, evaluate
-    from trainer.journal import TrialJournal, journal_path, trials_in
+    from trainer.evaluate import EvalRequest
+    from trainer.journal import run_evaluation
 
     req = EvalRequest(
         checkpoint,
@@ -130,35 +130,18 @@ def _eval_one(
         from_stage=from_stage,
         variation=variation,
     )
-    conditions = {
-        "checkpoint": str(checkpoint.resolve()),
-        "split": split,
-        "max_sim_s": max_sim_s,
-        "from_stage": from_stage,
-        "variation": variation,
-    }
-    journal = TrialJournal(journal_path(out), conditions)
-    done = journal.open(resume)
-    if resume:
-        done = trials_in(out, conditions) | done
-    kept = sum(s in done for s in range(seed, seed + trials))
-    if kept:
-        typer.echo(f"{checkpoint.parent.parent.parent.name} {split}: {kept} of {trials} trials "
-                   "kept from an earlier run")  # fmt: skip
+    with Progress(transient=True) as bar:
+        task = bar.add_task(f"{checkpoint.name} {split}", total=trials)
 
-    def finished(trial: dict) -> None:
-        journal.add(trial)
-        bar.advance(task)
+        def started(kept: int) -> None:
+            if kept:
+                typer.echo(f"{checkpoint.parent.parent.parent.name} {split}: {kept} of {trials} "
+                           "trials kept from an earlier run")  # fmt: skip
+                bar.update(task, completed=kept)
 
-    try:
-        with Progress(transient=True) as bar:
-            task = bar.add_task(f"{checkpoint.name} {split}", total=trials, completed=kept)
-            result = evaluate(req, progress=finished, done=done)
-    finally:
-        journal.close()
-    out.write_text(json.dumps(result, indent=2))
-    journal.finish()
-    return result
+        return run_evaluation(
+            req, out, resume, on_start=started, on_trial=lambda _: bar.advance(task)
+        )
 
 
 def run_name(checkpoint: Path) -> str:

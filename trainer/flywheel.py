@@ -278,38 +278,56 @@ def add_interventions(ds: Path, files: list[Path]) -> dict:
 # ---------------------------------------------------------------- 3. fine-tune, 4. evaluate
 
 
-def finetune(req: FlywheelRequest, ds: Path, run: Path, echo: Callable[[str], None]) -> dict:
+def finetune(
+    req: FlywheelRequest, ds: Path, run: Path, plan_file: Path, echo: Callable[[str], None]
+) -> dict:
+    """Round r's fine-tune, to the step planned when it first started: one killed midway
+    goes on from its last checkpoint to the same step, not `finetune_steps` beyond it."""
     from trainer.train import TrainRequest, last_step, train
 
     rec = json.loads((run / "pnr_train.json").read_text())
-    start = last_step(run)
+    if plan_file.is_file():
+        plan = json.loads(plan_file.read_text())
+    else:
+        start = last_step(run)
+        plan = {
+            "from_step": start,
+            "to_step": start + req.finetune_steps,
+            "train_s_before": rec.get("train_s", 0.0),  # lerobot's step time, all tries
+        }
     t0 = time.monotonic()
-    log = (run / "flywheel_train.log").open("a")
-    with log:
-        train(
-            TrainRequest(
-                dataset=ds,
-                variant=rec["variant"],
-                preset=rec["preset"],
-                out=run,
-                resume=True,
-                steps=start + req.finetune_steps,
-            ),
-            echo=lambda line: log.write(line + "\n"),
-        )
+    if last_step(run) < plan["to_step"]:
+        plan_file.parent.mkdir(parents=True, exist_ok=True)
+        plan_file.write_text(json.dumps(plan))
+        log = (run / "flywheel_train.log").open("a")
+        with log:
+            train(
+                TrainRequest(
+                    dataset=ds,
+                    variant=rec["variant"],
+                    preset=rec["preset"],
+                    out=run,
+                    resume=True,
+                    steps=plan["to_step"],
+                ),
+                echo=lambda line: log.write(line + "\n"),
+            )
     after = json.loads((run / "pnr_train.json").read_text())
-    echo(f"  fine-tuned {start} -> {last_step(run)} steps in {time.monotonic() - t0:.0f} s")
+    wall = time.monotonic() - t0  # this command's part
+    echo(f"  fine-tuned {plan['from_step']} -> {last_step(run)} steps in {wall:.0f} s")
     return {
-        "from_step": start,
+        "from_step": plan["from_step"],
         "to_step": last_step(run),
-        "train_s": round(after.get("train_s", 0.0) - rec.get("train_s", 0.0), 1),
-        "wall_s": round(time.monotonic() - t0, 1),
+        "train_s": round(after.get("train_s", 0.0) - plan["train_s_before"], 1),
+        "wall_s": round(wall, 1),
     }
 
 
 def evaluate_policy(req: FlywheelRequest, checkpoint: Path, out: Path) -> dict:
-    """The fixed evaluation of one round's policy (kept: a resume does not redo it)."""
-    from trainer.evaluate import EvalRequest, evaluate
+    """The fixed evaluation of one round's policy (kept, and journalled trial by trial: a
+    resume redoes neither the evaluation nor its finished trials)."""
+    from trainer.evaluate import EvalRequest
+    from trainer.journal import run_evaluation
     from trainer.report import training_record
     from trainer.seeds import training_overlap
 
@@ -319,21 +337,18 @@ def evaluate_policy(req: FlywheelRequest, checkpoint: Path, out: Path) -> dict:
     seen = training_overlap(training_record(str(checkpoint.resolve())), req.split, seeds)
     if seen:
         raise FlywheelError(f"evaluation seeds {seen[:5]}... are scenes the policy was trained on")
-    result = evaluate(
-        EvalRequest(
-            checkpoint,
-            req.split,
-            req.eval_trials,
-            req.eval_seed,
-            req.eval_max_sim_s,
-            log_dir=out.parent / "eval_logs",
-            workers=req.workers,
-            variation=req.variation,
-        )
-    )
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
-    return result
+    ev = EvalRequest(
+        checkpoint,
+        req.split,
+        req.eval_trials,
+        req.eval_seed,
+        req.eval_max_sim_s,
+        log_dir=out.parent / "eval_logs",
+        workers=req.workers,
+        variation=req.variation,
+    )
+    return run_evaluation(ev, out, resume=True)
 
 
 def _rate(k: int, n: int) -> dict:
@@ -361,7 +376,7 @@ def run_flywheel(req: FlywheelRequest, echo: Callable[[str], None] = print) -> l
         files = interventions(req.out / f"round_{r}", {row["recovery_id"] for row in rows})
         added = add_interventions(ds, files)
         echo(f"  {len(files)} interventions -> {added['frames']} frames added")
-        trained = finetune(req, ds, run, echo)
+        trained = finetune(req, ds, run, req.out / f"round_{r}" / "finetune.json", echo)
         ev = evaluate_policy(req, checkpoint_of(run), req.out / f"round_{r}" / "eval_after.json")
         s = ev["summary"]
         record = {

@@ -98,3 +98,37 @@ class TrialJournal:
         lines += [json.dumps(done[s]) for s in sorted(done)]
         tmp.write_text("\n".join(lines) + "\n")
         os.replace(tmp, self.path)
+
+
+def run_evaluation(req, out: Path, resume: bool, on_start=None, on_trial=None) -> dict:
+    """`trainer.evaluate.evaluate(req)` with each finished trial journalled next to `out`
+    first, so a kill costs only the running trials; writes `out`, returns the result.
+    on_start(kept) hears how many trials an earlier run left, on_trial(trial) each new one."""
+    from trainer.evaluate import evaluate
+
+    conditions = {
+        "checkpoint": str(req.checkpoint.resolve()),
+        "split": req.split,
+        "max_sim_s": req.max_sim_s,
+        "from_stage": req.from_stage,
+        "variation": req.variation,
+    }
+    journal = TrialJournal(journal_path(out), conditions)
+    done = journal.open(resume)
+    if resume:
+        done = trials_in(out, conditions) | done
+    if on_start:
+        on_start(sum(s in done for s in range(req.seed, req.seed + req.trials)))
+
+    def finished(trial: dict) -> None:
+        journal.add(trial)
+        if on_trial:
+            on_trial(trial)
+
+    try:
+        result = evaluate(req, progress=finished, done=done)
+    finally:
+        journal.close()
+    out.write_text(json.dumps(result, indent=2))
+    journal.finish()
+    return result
