@@ -23,10 +23,10 @@ EPISODES=${EPISODES:-400}
 CHUNK=${CHUNK:-20}
 STEPS=${STEPS:-10000}
 MILESTONES=${MILESTONES:-6000}  # steps with a paired from-Press evaluation on the way to STEPS
-# A checkpoint every 100 steps: about 12 min of the two runs side by side (7.1-7.8 s a
-# step), the most a session's end loses (at 200 steps that was 6-8% of each session's
-# training on average). Each is about 200 MB with the optimizer, so a run keeps only its
-# newest, every 1000th and the milestones' (prune_checkpoints).
+# A checkpoint every 100 steps: 6-13 min of the two runs side by side (3.7-7.8 s a step,
+# depending on the VM's day), the most a session's end loses; writing one takes 0.24 s.
+# Each is about 180 MB with the optimizer, so a run keeps only its newest, every 1000th
+# and the milestones' (prune_checkpoints).
 SAVE_FREQ=${SAVE_FREQ:-100}
 TRIALS=${TRIALS:-100}
 FLYWHEEL_ROUNDS=${FLYWHEEL_ROUNDS:-3}
