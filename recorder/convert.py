@@ -164,10 +164,13 @@ class Converter:
             checkpoint.save(root, len(records))
 
     def _keep_records(self, n: int) -> None:
-        """Cut our episode records back to the first `n` (a roll back)."""
+        """Cut our episode records back to the first `n` (a roll back). Atomic: records
+        cut short by a kill would read as a dataset with nothing saved, which starts afresh."""
         path = self.opts.out / EPISODES_FILE
         lines = path.read_text().splitlines(keepends=True)
-        path.write_text("".join(lines[:n]))
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text("".join(lines[:n]))
+        os.replace(tmp, path)
 
     def _read_records(self) -> list[dict]:
         path = self.opts.out / EPISODES_FILE
