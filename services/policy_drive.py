@@ -32,6 +32,17 @@ class DriveRefused(RuntimeError):
     """The robot would not give control, or the policy server would not start."""
 
 
+def release_control(z: zenoh.Session, rid: str, client_id: str, timeout: float) -> bool:
+    """Release the robot if client_id still owns it; False when the robot did not answer."""
+    req = ControlRequest(action=ControlAction.RELEASE, client_id=client_id)
+    try:
+        query(z, keys.control(rid), req, ControlReply, timeout=timeout)
+    except QueryError:
+        log.warning("could not release %s on %s", client_id, rid)
+        return False
+    return True
+
+
 class PolicyDrive:
     def __init__(
         self,
@@ -93,12 +104,7 @@ class PolicyDrive:
 
     def release(self, client_id: str | None = None) -> None:
         """Release the robot if client_id (the policy by default) still owns it."""
-        client_id = client_id or self.client_id
-        req = ControlRequest(action=ControlAction.RELEASE, client_id=client_id)
-        try:
-            query(self.z, keys.control(self.rid), req, ControlReply, timeout=self.stop_timeout_s)
-        except QueryError:
-            log.warning("could not release %s on %s", client_id, self.rid)
+        release_control(self.z, self.rid, client_id or self.client_id, self.stop_timeout_s)
 
     def hand_to_teleop(self) -> None:
         """Control from the policy to the teleop bridge, so operators never claim it."""

@@ -223,14 +223,49 @@ def test_router_restart_mid_recovery(stack):
           f"{time.monotonic() - killed:.1f} s later")  # fmt: skip
     stack.wait(lambda: stack.launcher.child("router").ready.is_set(), 30, "router back")
     stack.wait(lambda: stack.robot().get("alive"), 60, "robot alive after the router restart")
+    mid_handover = "handover" in doc["reason"]  # the tiny policy escalates after 6 s
     again = stack.post()
     assert again.status_code == 202, again.text  # every service reconnected
     doc = stack.until_state(again.json()["id"], TERMINAL, 240)
-    assert doc["state"] in ("succeeded", "resolved_by_operator"), doc
+    if mid_handover:  # the next test's case: the robot is claimed; the operator may still
+        _ran(doc)  # be on the old task (see there)
+    else:
+        assert doc["state"] in ("succeeded", "resolved_by_operator"), doc
     time.sleep(1.5)
     for path in (stack.data / "episodes").glob("*.mcap"):
         n = sum(1 for _ in read_messages(path))  # every file the recorder wrote is valid
         assert n > 0, path
+
+
+def test_router_restart_mid_handover_gives_the_robot_back_for_the_next_recovery(stack):
+    """The router goes while the operator holds the robot in a handover: the recovery
+    fails (the robot is gone), and the control the supervisor gave the teleop bridge is
+    released once the robot is back (services/supervisor/owed.py), so the next recovery
+    can claim it (it was refused, "held by teleop-ghost-01": CI, 2026-12-18)."""
+    rid = stack.post().json()["id"]
+    stack.until_state(rid, ("escalated", *TERMINAL), 60)
+    teleop = keys.teleop_client_id(RID)
+    stack.wait(lambda: stack.robot().get("owner") == teleop, 10, "the handover's teleop control")
+    stack.kill("router")
+    doc = stack.until_state(rid, TERMINAL, 240)
+    assert doc["state"] == "failed" and "offline" in doc["reason"], doc
+    stack.wait(lambda: stack.launcher.child("router").ready.is_set(), 30, "router back")
+    stack.wait(lambda: stack.robot().get("alive"), 60, "robot alive after the router restart")
+    # at once, not when the operator ends the session (a person in VR would not end it
+    # because the router blinked; the scripted one ends it some 8 s later)
+    stack.wait(lambda: stack.robot().get("owner") != teleop, 4, "teleop's control taken back")
+    again = stack.post()
+    assert again.status_code == 202, again.text
+    _ran(stack.until_state(again.json()["id"], TERMINAL, 240))
+
+
+def _ran(doc: dict) -> None:
+    """The recovery claimed the robot and its policy ran (it was refused before). How it
+    ends is not asserted: the scripted operator drives the old handover's task to its end,
+    through the router's restart, and may still be on it (or have moved the bottle) when
+    this recovery escalates to it."""
+    assert "claim refused" not in doc["reason"], doc
+    assert doc["stages"]["pick"]["started_s"] is not None, doc
 
 
 def test_recorder_crash_leaves_a_repairable_file(stack):

@@ -14,6 +14,7 @@ from services.supervisor.cases import CASES
 from services.supervisor.fleet import FleetView
 from services.supervisor.journal import RecoveryJournal
 from services.supervisor.metrics import SupervisorMetrics
+from services.supervisor.owed import OwedReleases
 from services.supervisor.recovery import RecoveryRun
 from services.supervisor.settings import SupervisorSettings
 from services.supervisor.store import RecoveryStore
@@ -34,6 +35,7 @@ class Supervisor:
             log.warning("marked interrupted after restart: %s", ", ".join(interrupted))
         self.z = open_session(settings.zenoh)
         self.fleet = FleetView(self.z)
+        self.owed = OwedReleases(self.z, self.fleet)
         self.metrics = SupervisorMetrics(self.fleet.subscribers)
         self.registry = self.metrics.registry
         self.journal = RecoveryJournal(self.z, self.store, self.metrics)
@@ -91,6 +93,7 @@ class Supervisor:
                 rec,
                 z=self.z,
                 fleet=self.fleet,
+                owed=self.owed,
                 journal=self.journal,
                 settings=self.s,
                 limits=CASES[case].limits,
@@ -116,6 +119,7 @@ class Supervisor:
             run.cancelled.set()
         for run in list(self.runs.values()):
             run.thread.join(timeout=5)
+        self.owed.close()
         self.fleet.close()
         self.journal.close()
         if self.token is not None:

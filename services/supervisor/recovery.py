@@ -40,6 +40,7 @@ from services.robot_model import RobotModel
 from services.stages import RobotKinematics, StageLimits, StageTracker, TickObservation
 from services.supervisor.fleet import FleetView
 from services.supervisor.journal import RecoveryJournal, scalar_evidence
+from services.supervisor.owed import OwedReleases
 from services.supervisor.settings import SupervisorSettings
 
 log = logging.getLogger(__name__)
@@ -64,6 +65,7 @@ class RecoveryRun:
         *,
         z: zenoh.Session,
         fleet: FleetView,
+        owed: OwedReleases,
         journal: RecoveryJournal,
         settings: SupervisorSettings,
         limits: StageLimits,
@@ -71,6 +73,7 @@ class RecoveryRun:
         self.rec = rec
         self.rid = rec.robot_id
         self.z, self.fleet, self.journal, self.s, self.limits = z, fleet, journal, settings, limits
+        self.owed = owed
         self.cancelled = threading.Event()
         self._latest: dict[str, object] = {}
         self.drive: PolicyDrive | None = None  # the policy's hold on the robot, once checked
@@ -116,6 +119,7 @@ class RecoveryRun:
             # a fresh recovery takes a free robot; one an operator hands over (from_stage,
             # a handback) takes it from the operator's bridge
             preempt = stage != Stage.PICK
+            self.owed.settle(rid)  # an earlier handover's control, left with teleop
             while True:
                 try:
                     self.drive.start(preempt)
@@ -263,7 +267,9 @@ class RecoveryRun:
         finally:
             responses.close()
             requests.close()
+            # Handed over, so taken back: the robot holds with no owner, and a teleop
+            # bridge that never claims (compose) stops streaming to it.
             if fleet.robot_alive(self.rid):
-                # Handed over, so taken back: the robot holds with no owner, and a teleop
-                # bridge that never claims (compose) stops streaming to it.
                 self.drive.release(keys.teleop_client_id(self.rid))
+            else:
+                self.owed.owe(self.rid)  # released when the robot is back
