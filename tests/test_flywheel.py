@@ -56,13 +56,19 @@ def test_a_fine_tune_killed_midway_goes_on_to_its_planned_step(checkpoint, tmp_p
     req = FlywheelRequest(checkpoint, checkpoint.parents[3] / "ds", tmp_path, finetune_steps=6)
     ds, run = prepare(req)
     start = last_step(run)
+    # each half ends on a multiple of the tiny preset's log_freq (5), so each logs a loss
+    # line with lerobot's step time, which is what train_s sums
+    mid = (start // 5 + 1) * 5
     plan = tmp_path / "round_0" / "finetune.json"
     plan.parent.mkdir()
-    plan.write_text(json.dumps({"from_step": start, "to_step": start + 6, "train_s_before": 0}))
+    train_s = lambda: json.loads((run / "pnr_train.json").read_text()).get("train_s", 0.0)  # noqa: E731
+    before = train_s()
+    plan.write_text(json.dumps({"from_step": start, "to_step": mid + 5, "train_s_before": before}))
     # what a kill leaves: the plan written, a checkpoint halfway there
     train(TrainRequest(dataset=ds, variant="ftact", preset="tiny", out=run, resume=True,
-                       steps=start + 3), echo=lambda _: None)  # fmt: skip
-    assert last_step(run) == start + 3
+                       steps=mid), echo=lambda _: None)  # fmt: skip
+    assert last_step(run) == mid
+    halfway = train_s() - before
     done = finetune(req, ds, run, plan, echo=lambda _: None)
-    assert done["from_step"] == start and done["to_step"] == start + 6 == last_step(run)
-    assert done["train_s"] > 0  # both parts of the fine-tune, from lerobot's step times
+    assert done["from_step"] == start and done["to_step"] == mid + 5 == last_step(run)
+    assert done["train_s"] > halfway > 0  # both parts of the fine-tune, lerobot's step times

@@ -295,10 +295,10 @@ def finetune(
             "to_step": start + req.finetune_steps,
             "train_s_before": rec.get("train_s", 0.0),  # lerobot's step time, all tries
         }
-    t0 = time.monotonic()
-    if last_step(run) < plan["to_step"]:
         plan_file.parent.mkdir(parents=True, exist_ok=True)
         plan_file.write_text(json.dumps(plan))
+    t0 = time.monotonic()
+    if last_step(run) < plan["to_step"]:
         log = (run / "flywheel_train.log").open("a")
         with log:
             train(

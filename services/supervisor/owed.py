@@ -54,8 +54,7 @@ class OwedReleases:
 
     def _when_back(self, rid: str) -> None:
         while self.owed(rid) and not self._closed.wait(self.poll_s):
-            if self.fleet.robot_alive(rid):
-                self.settle(rid)
+            self.settle(rid)  # a no-op until the robot is back
 
     def close(self) -> None:
         self._closed.set()
