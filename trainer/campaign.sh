@@ -7,7 +7,8 @@
 #   EPISODES=100 STEPS=4000 MILESTONES=2000 trainer/campaign.sh  # a smaller run
 #
 # Steps: collect EPISODES scripted episodes (trained split, store variation, seeds from 0,
-# in chunks of CHUNK, each its own folder; a half-done one resumes with the seeds it lacks);
+# in chunks of CHUNK, each its own folder, COLLECTORS chunks at once; a half-done one resumes
+# with the seeds it lacks);
 # convert them to ftact and derive the act layout (recorder relayout); train FTACT and ACT
 # (small preset, --resume) side by side, one thread each, so both reach each of MILESTONES
 # together (the same machine time as one after the other, and a paired comparison at every
@@ -21,6 +22,7 @@ cd "$(dirname "$0")/.."
 
 EPISODES=${EPISODES:-400}
 CHUNK=${CHUNK:-20}
+COLLECTORS=${COLLECTORS:-2}
 STEPS=${STEPS:-10000}
 MILESTONES=${MILESTONES:-6000}  # steps with a paired from-Press evaluation on the way to STEPS
 # A checkpoint every 100 steps: 6-13 min of the two runs side by side (3.7-7.8 s a step,
@@ -38,14 +40,31 @@ mkdir -p "$EP" "$LOG"
 py() { ./pnr py "$@"; }
 say() { echo "[campaign $(date -u +%H:%M:%S)] $*" | tee -a "$LOG/campaign.log"; }
 
-for ((first = 0; first < EPISODES; first += CHUNK)); do
+collect_chunk() {  # first seed: collect a chunk, or finish a half-done one
+    local first=$1 dir n
     dir=$(printf '%s/chunk_%06d' "$EP" "$first")
-    [[ -f $dir/.done ]] && continue
+    [[ -f $dir/.done ]] && return 0
     n=$((EPISODES - first < CHUNK ? EPISODES - first : CHUNK))
     say "collect seeds $first..$((first + n - 1))"
     py -m recorder collect --episodes "$n" --seed "$first" --split trained --out "$dir" \
-        --resume >>"$LOG/collect.log" 2>&1
+        --resume >>"$(printf '%s/collect_%06d.log' "$LOG" "$first")" 2>&1
     touch "$dir/.done"
+}
+# COLLECTORS chunks at once, each its own stack (its own router on a free port): a
+# lockstep episode keeps about one core busy, so two use the machine's two.
+running=0
+for ((first = 0; first < EPISODES; first += CHUNK)); do
+    collect_chunk "$first" &
+    if ((++running >= COLLECTORS)); then
+        wait -n
+        running=$((running - 1))
+    fi
+done
+wait  # (its own status is 0: a chunk that failed has no .done, checked here)
+for ((first = 0; first < EPISODES; first += CHUNK)); do
+    [[ -f $(printf '%s/chunk_%06d' "$EP" "$first")/.done ]] && continue
+    say "chunk $first is not complete (runs/campaign/collect_*.log): run the campaign again"
+    exit 1
 done
 
 # `setsid` gives the campaign its own autogroup, and the scheduler shares the CPU equally
