@@ -227,10 +227,9 @@ def test_router_restart_mid_recovery(stack):
     again = stack.post()
     assert again.status_code == 202, again.text  # every service reconnected
     doc = stack.until_state(again.json()["id"], TERMINAL, 240)
-    if mid_handover:  # the next test's case: the robot is claimed; the operator may still
-        _ran(doc)  # be on the old task (see there)
-    else:
-        assert doc["state"] in ("succeeded", "resolved_by_operator"), doc
+    if mid_handover:  # the next test's case
+        _ran(doc)
+    assert doc["state"] in ("succeeded", "resolved_by_operator"), doc
     time.sleep(1.5)
     for path in (stack.data / "episodes").glob("*.mcap"):
         n = sum(1 for _ in read_messages(path))  # every file the recorder wrote is valid
@@ -254,16 +253,21 @@ def test_router_restart_mid_handover_gives_the_robot_back_for_the_next_recovery(
     # at once, not when the operator ends the session (a person in VR would not end it
     # because the router blinked; the scripted one ends it some 8 s later)
     stack.wait(lambda: stack.robot().get("owner") != teleop, 4, "teleop's control taken back")
+    # and the operator drops the old task, whether the restart came before its A (a late
+    # A claimed the freed robot again: "held by teleop-ghost-01", with the campaign
+    # collecting beside the test) or while it drives (it drove on through the restart,
+    # then moved the robot in the next recovery's handover)
+    log = stack.launcher.log_path(stack.launcher.child(f"teleop:{RID}"))
+    stack.wait(lambda: "task dropped" in log.read_text(), 10, "the operator dropping the task")
     again = stack.post()
     assert again.status_code == 202, again.text
-    _ran(stack.until_state(again.json()["id"], TERMINAL, 240))
+    doc = stack.until_state(again.json()["id"], TERMINAL, 240)
+    _ran(doc)
+    assert doc["state"] in ("succeeded", "resolved_by_operator"), doc
 
 
 def _ran(doc: dict) -> None:
-    """The recovery claimed the robot and its policy ran (it was refused before). How it
-    ends is not asserted: the scripted operator drives the old handover's task to its end,
-    through the router's restart, and may still be on it (or have moved the bottle) when
-    this recovery escalates to it."""
+    """The recovery claimed the robot and its policy ran (it was refused before)."""
     assert "claim refused" not in doc["reason"], doc
     assert doc["stages"]["pick"]["started_s"] is not None, doc
 

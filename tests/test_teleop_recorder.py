@@ -8,6 +8,7 @@ import resource
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -22,7 +23,8 @@ from recorder.inspect_file import inspect
 from recorder.mcap_io import read_messages
 from recorder.repair import repair
 from schemas import keys
-from services.fabric import TypedSubscriber, ZenohSettings, query
+from services.fabric import TypedPublisher, TypedSubscriber, ZenohSettings, query
+from services.robot_model import RobotModel
 from services.teleop.scripted import ScriptedOperator
 from services.teleop.settings import TeleopSettings
 from sim_robot.judge import StageJudge
@@ -530,3 +532,39 @@ def test_an_interrupted_collection_resumes_with_the_seeds_it_lacks(tmp_path):
     seeds = sorted(int(read_metadata(p)["episode"]["scenario_seed"]) for p in files)
     assert seeds == [30, 31, 32] and first.exists()
     assert collect(3, "trained", tmp_path, seed=30, cameras=False, resume=True) == []
+
+
+def test_an_operator_on_standby_outlives_a_handover_whose_robot_went_away(router, session):
+    """No joint states for 5 s mid-handover (the robot gone) ends that task with a failure
+    answer, not the standby loop: that loop died, and every later handover waited for an
+    operator whose liveliness was still up."""
+    op = ScriptedOperator(
+        TeleopSettings(zenoh=ZenohSettings(connect=[router]), operator="scripted"),
+        session,
+        robot=RobotModel.cached(),
+    )
+    answers = TypedSubscriber(
+        session, keys.handover_response(RID), s.HandoverResponse, handler="queue"
+    )
+    requests = TypedPublisher(session, keys.handover_request(RID), s.HandoverRequest)
+    standby = threading.Thread(target=op.standby, daemon=True)
+    standby.start()
+    try:
+        for hid in ("h-first", "h-second"):
+            requests.put(s.HandoverRequest(handover_id=hid, recovery_id="r-1", robot_id=RID,
+                                           why="test", stage=s.Stage.PICK))  # fmt: skip
+            end, got = time.monotonic() + 20, []
+            while time.monotonic() < end and not any(
+                a.status == s.HandoverStatus.FINISHED for a in got
+            ):
+                msg = answers.recv(timeout=1)
+                if msg is not None and msg[0].handover_id == hid:
+                    got.append(msg[0])
+            assert [a.status for a in got] == [s.HandoverStatus.ACCEPTED,
+                                               s.HandoverStatus.FINISHED], got  # fmt: skip
+            assert got[-1].outcome == s.Outcome.FAILURE
+        assert standby.is_alive()
+    finally:
+        op.close()
+        answers.close()
+        requests.close()

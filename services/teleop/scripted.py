@@ -42,7 +42,13 @@ from schemas import (
     Wrench,
     keys,
 )
-from services.fabric import TypedPublisher, TypedSubscriber, declare_alive, open_session
+from services.fabric import (
+    LivelinessWatcher,
+    TypedPublisher,
+    TypedSubscriber,
+    declare_alive,
+    open_session,
+)
 from services.robot_model import RobotModel, ToolIK, down_rotation
 from services.teleop.bridge import matrix_to_quat
 from services.teleop.operator_hand import (
@@ -99,7 +105,15 @@ class ScriptedOperator:
         self.tremor = Tremor(self.rng)
         self.stop_event = threading.Event()
         self.token = declare_alive(self.z, "operator", self.rid)
+        self.robot_vanished = 0  # times the robot's liveliness went, as the supervisor sees it
+        self.robot_alive = LivelinessWatcher(
+            self.z, keys.alive("sim_robot", self.rid), on_change=self._on_robot
+        )
         self.last_hand: Hand | None = None
+
+    def _on_robot(self, _kind: str, _ident: str, alive: bool) -> None:
+        if not alive:
+            self.robot_vanished += 1
 
     # ------------------------------------------------------------------ world view
     def truth(self, timeout: float = 5.0) -> SimTruth:
@@ -304,10 +318,21 @@ class ScriptedOperator:
         return False
 
     def drive(self, plan: Generator, hand: Hand, style: Style) -> Outcome:
-        """Feed the plan one robot tick at a time (works in realtime and lockstep)."""
+        """Feed the plan one robot tick at a time (works in realtime and lockstep).
+
+        An operator who sees the robot's status name another owner has lost the robot
+        (the supervisor took it back, or gave it away after a router restart) and drops
+        the task: going on would drive it again the moment control comes back for
+        another reason, a new handover with the bottle somewhere else."""
         outcome = Outcome.FAILURE
+        me = self.s.teleop_id()
+        self.sub_status.drain()  # what it showed before this task is not news
         while not self.stop_event.is_set():
             js = self._next_joints()
+            st = self.sub_status.drain()
+            if st is not None and st.owner != me:
+                log.warning("lost control of %s to %s: task dropped", self.rid, st.owner)
+                break
             try:
                 h = next(plan)
             except StopIteration as done:
@@ -358,22 +383,39 @@ class ScriptedOperator:
             if req is None:
                 time.sleep(0.05)
                 continue
-            self.finish_handover(req)
+            try:
+                self.finish_handover(req)
+            except TimeoutError as err:  # the robot went away mid-task: serve the next one
+                log.warning("handover %s dropped: %s", req.handover_id, err)
+                self._answer(req, HandoverStatus.FINISHED, Outcome.FAILURE)
+
+    def _answer(self, req: HandoverRequest, status: HandoverStatus, outcome=None, stage=None):
+        self.pub_handover.put(
+            HandoverResponse(
+                handover_id=req.handover_id,
+                operator=self.s.operator,
+                status=status,
+                outcome=outcome,
+                stage=stage,
+            )
+        )
 
     def finish_handover(self, req: HandoverRequest) -> Outcome:
         with self._handover_lock:
             self._taken.add(req.handover_id)
         log.info("handover %s accepted (stage %s: %s)", req.handover_id, req.stage, req.why)
-        self.pub_handover.put(
-            HandoverResponse(
-                handover_id=req.handover_id,
-                operator=self.s.operator,
-                status=HandoverStatus.ACCEPTED,
-            )
-        )
+        vanished = self.robot_vanished
+        self._answer(req, HandoverStatus.ACCEPTED)
         self.sub_joints.drain()
-        hand = self._hand_now()
+        hand = self._hand_now()  # (waits for the robot through a router's restart)
         hand.engage = False
+        if self.robot_vanished != vanished:
+            # the supervisor ends a handover whose robot went offline, as this operator
+            # sees it: an A now would claim the robot again, which the next recovery needs
+            log.warning("handover %s is over (%s went offline): task dropped",
+                        req.handover_id, self.rid)  # fmt: skip
+            self._answer(req, HandoverStatus.FINISHED, Outcome.FAILURE)
+            return Outcome.FAILURE
         self._press_button(hand, "a")  # starts the intervention session (recorded)
         self._wait_owner(self.s.teleop_id())
         truth = self.truth()
@@ -392,18 +434,11 @@ class ScriptedOperator:
         hand.engage = False
         self._press_button(hand, "a" if outcome == Outcome.SUCCESS else "b")
         handback = back is not None and outcome == Outcome.SUCCESS
-        self.pub_handover.put(
-            HandoverResponse(
-                handover_id=req.handover_id,
-                operator=self.s.operator,
-                status=HandoverStatus.HANDBACK if handback else HandoverStatus.FINISHED,
-                outcome=None if handback else outcome,
-                stage=back if handback else None,
-            )
-        )
         if handback:
+            self._answer(req, HandoverStatus.HANDBACK, stage=back)
             log.info("handover %s handed back to the policy at %s", req.handover_id, back)
         else:
+            self._answer(req, HandoverStatus.FINISHED, outcome)
             log.info("handover %s finished: %s", req.handover_id, outcome)
         return outcome
 
@@ -417,6 +452,7 @@ class ScriptedOperator:
             self.sub_wrench,
             self.sub_handover,
             self.pub_handover,
+            self.robot_alive,
         ):
             c.close()
         self.token.undeclare()
