@@ -40,9 +40,10 @@ mkdir -p "$EP" "$LOG"
 py() { ./pnr py "$@"; }
 say() { echo "[campaign $(date -u +%H:%M:%S)] $*" | tee -a "$LOG/campaign.log"; }
 
+chunk_dir() { printf '%s/chunk_%06d' "$EP" "$1"; }  # first seed: the chunk's folder
 collect_chunk() {  # first seed: collect a chunk, or finish a half-done one
     local first=$1 dir n
-    dir=$(printf '%s/chunk_%06d' "$EP" "$first")
+    dir=$(chunk_dir "$first")
     [[ -f $dir/.done ]] && return 0
     n=$((EPISODES - first < CHUNK ? EPISODES - first : CHUNK))
     say "collect seeds $first..$((first + n - 1))"
@@ -62,7 +63,7 @@ for ((first = 0; first < EPISODES; first += CHUNK)); do
 done
 wait  # (its own status is 0: a chunk that failed has no .done, checked here)
 for ((first = 0; first < EPISODES; first += CHUNK)); do
-    [[ -f $(printf '%s/chunk_%06d' "$EP" "$first")/.done ]] && continue
+    [[ -f $(chunk_dir "$first")/.done ]] && continue
     say "chunk $first is not complete (runs/campaign/collect_*.log): run the campaign again"
     exit 1
 done
