@@ -4,7 +4,9 @@ Publishes joints 50 Hz, wrench 40 Hz, gripper camera 30 Hz, head panorama 10 Hz,
 status 1 Hz and on change, sim truth 10 Hz. Moves only on the control owner's
 JointCommands, through the safety gate; holds position when the owner is silent
 for longer than the watchdog. Two clocks: realtime (wall clock, stamps are wall
-time) and lockstep (a tick advances when the owner has answered it). In lockstep with
+time) and lockstep (a tick advances when the owner has answered it; after start and
+after each reset, tick 0 waits for its first owner, so a run is the same whenever the
+claim comes, and only then do unowned ticks idle on at real-time pace). In lockstep with
 lockstep_images "wanted" (evaluation), a camera sample is rendered only once the owner
 says it will read the next tick's images; what it then reads is the sample, stamp and
 image every-frame rendering would have given it.
@@ -95,6 +97,8 @@ class RobotNode:
         self.faults: list[str] = []
         self.mode = RobotMode.IDLE
         self.tick = 0
+        self._at_start = self.lockstep  # tick 0 waits for the first owner (lockstep)
+        self._start_images_sent = False
         self.hold_target: np.ndarray | None = None
         self._seen_decode_rejects = 0
         self._lateness: list[float] = []
@@ -162,6 +166,8 @@ class RobotNode:
         if owner is None or cmd.sender != owner.client_id:
             self._reject(f"not the control owner: {cmd.sender}")
             return
+        if self.lockstep and cmd.tick is not None and cmd.tick < self.tick:
+            return  # a late answer to a past tick must not displace this tick's
         with self._cmd_ready:
             self.latest_cmd = cmd
             # receipt time on the sim clock (realtime: sim time runs with the wall clock)
@@ -212,6 +218,8 @@ class RobotNode:
                     self.hold_target = None
                     self.faults.clear()
                     self.tick = 0
+                    self._at_start = self.lockstep
+                    self._start_images_sent = False
                     self._status_dirty = True
                 self._new_schedules()
                 self.t0 = time.monotonic()
@@ -273,15 +281,28 @@ class RobotNode:
             self._status_dirty = True
 
     def _wait_lockstep_answer(self) -> None:
-        with self._cmd_ready:
-            if self.owner is None:
-                return
-            end = time.monotonic() + self.s.lockstep_timeout_s
-            while not (self.latest_cmd is not None and self.latest_cmd.tick == self.tick):
+        """Until the owner answers this tick, or the timeout. Tick 0 waits longer for its
+        first answer and is republished every 20 ms meanwhile: an owner that claimed before
+        it could answer (or took over from one that never did) has it to answer."""
+        first = self.tick == 0
+        if first:
+            self._maybe_status()  # a new owner's status before its first tick
+        timeout = self.s.lockstep_first_timeout_s if first else self.s.lockstep_timeout_s
+        end = time.monotonic() + timeout
+        while True:
+            with self._cmd_ready:
+                if self.owner is None:
+                    return
+                answered = self.latest_cmd is not None and self.latest_cmd.tick == self.tick
                 remaining = end - time.monotonic()
-                if remaining <= 0 or self.stop_event.is_set():
-                    break
-                self._cmd_ready.wait(remaining)
+                if answered or remaining <= 0 or self.stop_event.is_set():
+                    return
+                self._cmd_ready.wait(min(remaining, TICK_S) if first else remaining)
+                if self.latest_cmd is not None and self.latest_cmd.tick == self.tick:
+                    return
+            if first:  # the status first: the bridge answers once it sees itself the owner
+                self._maybe_status()
+                self.pub_joints.put(self._joint_msg())
 
     # ------------------------------------------------------------------ publishing
     def _joint_msg(self) -> JointState:
@@ -360,7 +381,12 @@ class RobotNode:
         if self.lockstep:
             for cam in self.cameras.values():
                 cam.wait()  # every image up to now is out before the tick opens
-            if self.owner is None:
+            if self._at_start:
+                if self.owner is None:
+                    self._hold_at_start()
+                    return
+                self._at_start = False
+            elif self.owner is None:
                 time.sleep(TICK_S)  # nobody to answer: idle at real-time pace
         self._sleep_until(sim.time_ns)
         if not self.lockstep:
@@ -402,6 +428,21 @@ class RobotNode:
                 cam, qpos = item
                 cam.submit(self.stamp(t), qpos)
         self.tick += 1
+
+    def _hold_at_start(self) -> None:
+        """Lockstep before the first owner: tick 0 again, physics still. What a client
+        may wait for before it claims is published, as of t=0: joints, truth, status and
+        the cameras' images once (rendering moves nothing). The wrench is not: each
+        reading draws sensor noise, and a varying number of draws here would make the
+        run depend on when the claim came."""
+        self.pub_joints.put(self._joint_msg())
+        self.pub_truth.put(self._truth_msg())
+        if not self._start_images_sent:
+            for cam in self.cameras.values():
+                cam.submit(self.stamp(self.sim.time_ns), self.sim.data.qpos.copy())
+            self._start_images_sent = True
+        self._maybe_status()
+        time.sleep(TICK_S)
 
     def _sleep_until(self, sim_ns: int) -> None:
         """Realtime: wait for the wall time of a sim instant. Lockstep: never wait."""

@@ -31,6 +31,12 @@ class SimRobotSettings(ProcessSettings):
     lockstep_timeout_s: float = Field(
         1.0, gt=0, description="lockstep: wall time to wait for the owner's answer to a tick"
     )
+    lockstep_first_timeout_s: float = Field(
+        30.0,
+        gt=0,
+        description="lockstep: wall time tick 0 waits for its first owner's answer (a "
+        "policy server may claim before its checkpoint has loaded), republished meanwhile",
+    )
     max_jump_rad: float = Field(0.35, gt=0, description="reject commands further than this")
     max_jump_m: float = Field(0.10, gt=0, description="same, for the rail")
     status_period_s: float = 1.0

@@ -17,6 +17,7 @@ from tests.conftest import ROOT
 STUB = r"""#!/usr/bin/env bash
 shift  # py
 echo "OMP=${OMP_NUM_THREADS:-} $*" >> calls.log
+[[ $1 == -c && $2 == *scenarios* ]] && exec python3 "$@"  # next_seed reads a real record
 arg() {  # the value of option $1 in the rest
   local k=$1; shift
   while [[ $# -gt 0 ]]; do [[ $1 == "$k" ]] && { echo "$2"; return; }; shift; done
@@ -107,3 +108,29 @@ def test_a_campaign_stopped_after_the_milestone_resumes_the_training(tmp_path):
     assert len(train) == 2 and all("--resume" in c and "--steps 1000" in c for c in train)
     evals = [c for c in calls if "trainer eval" in c]
     assert len(evals) == 3 and not [c for c in evals if "evals_500" in c]  # kept
+
+
+def test_a_new_machine_goes_on_from_the_shipped_models_on_scenes_they_never_saw(tmp_path):
+    """A new machine has no runs/ or data/: what the repository ships (models/) carries the
+    campaign on, each policy from its shipped model, on the seeds after its record's."""
+    import json
+
+    root = _setup(tmp_path)
+    for variant in ("ftact", "act"):
+        shipped = root / "models" / variant
+        shipped.mkdir(parents=True)
+        (shipped / "config.json").write_text("{}")
+        record = {"step": 1300, "scenarios": {"trained": list(range(80))}}
+        (shipped / "pnr_train.json").write_text(json.dumps(record))
+    calls = _work(_campaign(root))
+    collect = [c for c in calls if "recorder collect" in c]
+    assert sorted(c.split("--seed ")[1].split()[0] for c in collect) == ["80", "82"]
+    starts = [c for c in calls if "trainer train" in c and "--resume" not in c]
+    assert len(starts) == 2
+    assert {c.split("--init-from ")[1].split()[0] for c in starts} == {"models/ftact", "models/act"}
+    assert (root / "runs/campaign/first_seed").read_text().strip() == "80"
+
+    # the session's end ships its models; a rerun on the same disk keeps its own seeds
+    record["scenarios"]["trained"] = list(range(84))
+    (root / "models/ftact/pnr_train.json").write_text(json.dumps(record))
+    assert not [c for c in _work(_campaign(root)) if "collect" in c or "trainer train" in c]

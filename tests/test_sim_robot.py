@@ -253,18 +253,24 @@ def test_safety_clamps_rejects_and_holds(client, session):
     assert np.max(np.abs(v)) < 0.05
 
 
-def run_lockstep(client: Client, ticks: int = 100) -> tuple[np.ndarray, np.ndarray]:
+def run_lockstep(
+    client: Client, ticks: int = 100, claim_after_s: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    time.sleep(claim_after_s)
     assert client.control("claim").ok
     client.joints.drain()
     client.wrench.drain()
     joints, wrench = [], []
-    k0 = None
+    last = None
     while len(joints) < ticks:
         got = client.joints.recv(timeout=5.0)
         assert got is not None, "lockstep robot stopped"
         js = got[0]
-        if k0 is None:
-            k0 = js.tick
+        if js.tick == last:
+            continue  # answered (tick 0 repeats until the robot has an owner)
+        if last is None:  # the first owner after a reset starts at tick 0, however late
+            assert js.tick == 0 and js.stamp_ns == 0, (js.tick, js.stamp_ns)
+        last = js.tick
         q = np.array(js.position)
         step = len(joints)
         target = q.copy()
@@ -285,12 +291,12 @@ def test_lockstep_is_bit_identical_across_runs(router, session):
         c = Client(session)
         c.latest_joints(timeout=10)
         runs = []
-        for _ in range(2):
+        for late in (0.0, 0.5):  # the second claim comes 25 idle ticks late: it must not matter
             reply = query(
                 session, keys.sim_reset(RID), s.SimResetRequest(seed=4), s.SimResetReply, timeout=30
             )
             assert reply.ok
-            runs.append(run_lockstep(c))
+            runs.append(run_lockstep(c, claim_after_s=late))
         (j1, w1), (j2, w2) = runs
         assert np.array_equal(j1, j2)
         n = min(len(w1), len(w2))

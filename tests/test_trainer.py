@@ -88,6 +88,59 @@ def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
     again = json.loads((out / "pnr_train.json").read_text())  # summed over both runs
     assert again["step"] == 30 and again["invocations"] == 2 and again["wall_s"] > run["wall_s"]
     assert again["train_s"] > run["train_s"]
+    assert again["init_from"] is None
+
+
+@pytest.mark.timeout(600)
+def test_a_warm_start_learns_on_from_a_shipped_model(ftact_dataset, tmp_path):
+    """The campaign goes on across machines that lose runs/: each one starts from the model
+    the repository ships, on scenes the parent never saw, and the record adds them up."""
+    from safetensors.torch import load_file
+
+    from trainer.export import export_checkpoint
+
+    parent_run = tmp_path / "parent"
+    proc = _train("--dataset", str(ftact_dataset), "--variant", "ftact", "--preset", "tiny",
+                  "--out", str(parent_run), "--steps", "10")  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    shipped = tmp_path / "models" / "ftact"
+    export_checkpoint(parent_run / "checkpoints" / "last" / "pretrained_model", shipped)
+
+    root = tmp_path / "new_scenes"
+    root.mkdir()
+    srcs = [syn.write_episode(root / f"ep{i}.mcap", 2.0, seed=i) for i in (7, 8)]
+    new_ds = root / "ds"
+    convert(srcs, ConvertOptions(out=new_ds, image_size=(32, 32), progress=False))
+    child_run = tmp_path / "child"
+    args = ["--dataset", str(new_ds), "--variant", "ftact", "--preset", "tiny",
+            "--out", str(child_run), "--steps", "10", "--init-from", str(shipped)]  # fmt: skip
+    proc = _train(*args)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+
+    child = json.loads((child_run / "pnr_train.json").read_text())
+    assert child["step"] == 10
+    assert child["init_from"]["step"] == 10 and child["init_from"]["train_s"] > 0
+    assert child["scenarios"] == {"trained": [0, 1, 2, 7, 8]}  # the parent's scenes and its own
+    # it learnt on from the parent's weights: 10 small steps away from them, where a
+    # fresh start (another random draw) would be as far as the weights are large
+    model = "checkpoints/last/pretrained_model/model.safetensors"
+    w0 = load_file(parent_run / model)
+    w1 = load_file(child_run / model)
+    moved = [(w1[k] - w0[k]).norm() / w0[k].norm() for k in w0 if w0[k].dim() > 1]
+    assert max(moved) < 0.1, max(moved)
+
+    # a resume keeps its parentage; a parent of another shape is refused with a reason
+    proc = _train(*args[:-2], "--resume", "--steps", "15")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert json.loads((child_run / "pnr_train.json").read_text())["init_from"] == child["init_from"]
+    act_ds = tmp_path / "act"
+    relayout = [sys.executable, "-m", "recorder", "relayout", str(new_ds), "--out", str(act_ds),
+                "--layout", "act"]  # fmt: skip
+    subprocess.run(relayout, cwd=ROOT, check=True, capture_output=True)
+    proc = _train("--dataset", str(act_ds), "--variant", "act", "--preset", "tiny",
+                  "--out", str(tmp_path / "wrong"), "--init-from", str(shipped))  # fmt: skip
+    assert proc.returncode == 2 and "observation.state" in proc.stderr, proc.stderr[-2000:]
+    assert not (tmp_path / "wrong").exists()
 
 
 def test_sigterm_stops_lerobot_train_too(ftact_dataset, tmp_path):

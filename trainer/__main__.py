@@ -45,6 +45,14 @@ def train_cmd(
         bool, typer.Option("--imagenet", help="ImageNet ResNet18 weights (local cache only).")
     ] = False,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out.")] = False,
+    init_from: Annotated[
+        Path | None,
+        typer.Option(
+            help="Start a new run from these weights (a pretrained_model folder or a shipped "
+            "model such as models/ftact): the preset's policy, fresh optimizer, this dataset's "
+            "statistics; the record keeps the parent's steps and scenes."
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Training seed.")] = 1000,
     augment: Annotated[
         bool | None,
@@ -67,6 +75,8 @@ def train_cmd(
 
     if not dataset.is_dir():
         raise typer.BadParameter(f"no such dataset folder: {dataset}")
+    if init_from is not None and resume:
+        raise typer.BadParameter("--init-from starts a new run; --resume continues one: not both")
     req = TrainRequest(
         dataset=dataset,
         variant=variant,
@@ -81,6 +91,7 @@ def train_cmd(
         amp=amp,
         imagenet=imagenet,
         resume=resume,
+        init_from=init_from,
         seed=seed,
         augment=augment,
         include_failed=include_failed,

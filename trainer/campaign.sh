@@ -6,9 +6,16 @@
 #   nice -n 19 trainer/campaign.sh            # everything, in order
 #   EPISODES=100 STEPS=4000 MILESTONES=2000 trainer/campaign.sh  # a smaller run
 #
-# Steps: collect EPISODES scripted episodes (trained split, store variation, seeds from 0,
-# in chunks of CHUNK, each its own folder, COLLECTORS chunks at once; a half-done one resumes
-# with the seeds it lacks);
+# Across machines: runs/ and data/ are not in the repository, and a new machine has neither.
+# What carries the campaign from one machine to the next is the model the repository ships
+# (models/ftact, models/act; `trainer export`): a campaign with no runs of its own starts
+# each policy from it (`trainer train --init-from`) and collects scenes it never saw, from
+# the seed after the last one in its training record (runs/campaign/first_seed keeps the
+# choice, so a rerun on the same disk resumes instead). INIT_FROM= (empty) starts from scratch.
+#
+# Steps: collect EPISODES scripted episodes (trained split, store variation, seeds from
+# FIRST_SEED, in chunks of CHUNK, each its own folder, COLLECTORS chunks at once; a half-done
+# one resumes with the seeds it lacks);
 # convert them to ftact and derive the act layout (recorder relayout); train FTACT and ACT
 # (small preset, --resume) side by side, one thread each, so both reach each of MILESTONES
 # together (the same machine time as one after the other, and a paired comparison at every
@@ -34,18 +41,28 @@ TRIALS=${TRIALS:-100}
 FLYWHEEL_ROUNDS=${FLYWHEEL_ROUNDS:-3}
 FLYWHEEL_RECOVERIES=${FLYWHEEL_RECOVERIES:-20}
 FLYWHEEL_EVAL_TRIALS=${FLYWHEEL_EVAL_TRIALS:-50}
+INIT_FROM=${INIT_FROM-models}  # folder of shipped models/{ftact,act} to start from
 EP=data/campaign/episodes
 LOG=runs/campaign
 mkdir -p "$EP" "$LOG"
 py() { ./pnr py "$@"; }
 say() { echo "[campaign $(date -u +%H:%M:%S)] $*" | tee -a "$LOG/campaign.log"; }
 
+next_seed() {  # the trained-split seed after every one the shipped FTACT learnt from (0: none)
+    local rec=$INIT_FROM/ftact/pnr_train.json
+    [[ -n $INIT_FROM && -f $rec ]] || { echo 0; return; }
+    py -c "import json, sys; s = json.load(open(sys.argv[1])).get('scenarios', {}).get('trained', []); print(max(s) + 1 if s else 0)" "$rec"
+}
+[[ -f $LOG/first_seed ]] || echo "${FIRST_SEED:-$(next_seed)}" >"$LOG/first_seed"
+FIRST_SEED=$(<"$LOG/first_seed")
+LAST_SEED=$((FIRST_SEED + EPISODES))  # one past the last
+
 chunk_dir() { printf '%s/chunk_%06d' "$EP" "$1"; }  # first seed: the chunk's folder
 collect_chunk() {  # first seed: collect a chunk, or finish a half-done one
     local first=$1 dir n
     dir=$(chunk_dir "$first")
     [[ -f $dir/.done ]] && return 0
-    n=$((EPISODES - first < CHUNK ? EPISODES - first : CHUNK))
+    n=$((LAST_SEED - first < CHUNK ? LAST_SEED - first : CHUNK))
     say "collect seeds $first..$((first + n - 1))"
     py -m recorder collect --episodes "$n" --seed "$first" --split trained --out "$dir" \
         --resume >>"$(printf '%s/collect_%06d.log' "$LOG" "$first")" 2>&1
@@ -54,7 +71,8 @@ collect_chunk() {  # first seed: collect a chunk, or finish a half-done one
 # COLLECTORS chunks at once, each its own stack (its own router on a free port): a
 # lockstep episode keeps about one core busy, so two use the machine's two.
 running=0
-for ((first = 0; first < EPISODES; first += CHUNK)); do
+say "collect seeds $FIRST_SEED..$((LAST_SEED - 1))"
+for ((first = FIRST_SEED; first < LAST_SEED; first += CHUNK)); do
     collect_chunk "$first" &
     if ((++running >= COLLECTORS)); then
         wait -n
@@ -62,7 +80,7 @@ for ((first = 0; first < EPISODES; first += CHUNK)); do
     fi
 done
 wait  # (its own status is 0: a chunk that failed has no .done, checked here)
-for ((first = 0; first < EPISODES; first += CHUNK)); do
+for ((first = FIRST_SEED; first < LAST_SEED; first += CHUNK)); do
     [[ -f $(chunk_dir "$first")/.done ]] && continue
     say "chunk $first is not complete (runs/campaign/collect_*.log): run the campaign again"
     exit 1
@@ -109,20 +127,25 @@ prune_checkpoints() {  # run folder: drop the checkpoints nothing will read agai
     done
 }
 train_to() {  # variant, step: train the variant's run, or resume it, up to that step
-    local variant=$1 steps=$2 out=runs/campaign/$1 done_steps resume=()
+    local variant=$1 steps=$2 out=runs/campaign/$1 done_steps start=()
     prune_checkpoints "$out"
     done_steps=$(step_of "$out")
     ((done_steps >= steps)) && return 0
     if ((done_steps == 0)); then
         rm -rf "$out"  # killed before its first checkpoint: nothing to resume
-        say "train $variant from scratch (to step $steps)"
+        if [[ -n $INIT_FROM && -f $INIT_FROM/$variant/config.json ]]; then
+            start=(--init-from "$INIT_FROM/$variant")
+            say "train $variant from $INIT_FROM/$variant (to step $steps)"
+        else
+            say "train $variant from scratch (to step $steps)"
+        fi
     else
-        resume=(--resume)
+        start=(--resume)
         say "train $variant: resume at step $done_steps (to step $steps)"
     fi
     OMP_NUM_THREADS=1 py -m trainer train --dataset "data/campaign/ds_$variant" \
         --variant "$variant" --preset small --steps "$steps" --save-freq "$SAVE_FREQ" \
-        --out "$out" "${resume[@]}" >>"$LOG/train_$variant.log" 2>&1
+        --out "$out" "${start[@]}" >>"$LOG/train_$variant.log" 2>&1
 }
 # From Press a policy has 30 s of sim time after the handover: the demonstrations' press
 # and place take 11-12 s (the whole task's 45 s is 2.4x its 19 s; this is 2.6x), and a

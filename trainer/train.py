@@ -44,7 +44,7 @@ class TrainRequest:
     imagenet: bool = False
     resume: bool = False
     seed: int = 1000
-    parent_scenarios: dict | None = None  # a fine-tune: the scenes its parent learnt from
+    init_from: Path | None = None  # a new run that starts from these weights (a warm start)
     augment: bool | None = None  # image augmentation; None: the preset's choice
     include_failed: bool = False  # learn from failed demonstrations too (kept, marked)
 
@@ -143,11 +143,14 @@ def lerobot_args(
             *episodes_arg(req),
             *extra,
         ]
+    # a warm start takes the parent's policy configuration and weights (lerobot's
+    # fine-tune: --policy.path), and the new dataset's normalisation statistics
+    policy = [f"--policy.path={req.init_from}"] if req.init_from else ["--policy.type=act"]
     args = [
         f"--dataset.repo_id={req.repo_id}",
         f"--dataset.root={req.dataset}",
         *episodes_arg(req),
-        "--policy.type=act",
+        *policy,
         f"--policy.device={device}",
         f"--policy.use_amp={'true' if amp else 'false'}",
         "--policy.push_to_hub=false",
@@ -163,6 +166,8 @@ def lerobot_args(
     ]
     if augmented(req, preset):
         args.append("--dataset.image_transforms.enable=true")
+    if req.init_from:
+        return args  # the architecture, learning rates and normalisation are the parent's
     if req.imagenet:
         args.append("--policy.pretrained_backbone_weights=ResNet18_Weights.IMAGENET1K_V1")
     else:
@@ -175,6 +180,45 @@ def lerobot_args(
             '"ENV": "MEAN_STD", "ACTION": "MEAN_STD"}'
         )
     return args
+
+
+def parent_of(req: TrainRequest, preset: Preset, layout: str) -> dict | None:
+    """What a warm-started run inherits, kept in its record: the parent's checkpoint, its
+    steps and training time counted back through its own parents, and the scenes it learnt
+    from (so an evaluation keeps clear of those too). A resume keeps what it had."""
+    from trainer.report import training_record
+
+    if req.resume:
+        prev = req.out / "pnr_train.json"
+        return json.loads(prev.read_text()).get("init_from") if prev.is_file() else None
+    if req.init_from is None:
+        return None
+    cfg_file = req.init_from / "config.json"
+    if not cfg_file.is_file():
+        raise TrainError(f"--init-from {req.init_from} is not a lerobot pretrained_model folder")
+    cfg = json.loads(cfg_file.read_text())
+    wrong = {k: (cfg.get(k), v) for k, v in preset.policy.items() if cfg.get(k) != v}
+    if wrong:
+        raise TrainError(
+            f"--init-from {req.init_from} is not a {preset.name}-preset policy: "
+            + ", ".join(f"{k} {a!r} (preset: {b!r})" for k, (a, b) in wrong.items())
+        )
+    features = json.loads((req.dataset / "meta" / "info.json").read_text())["features"]
+    for key, feat in cfg.get("input_features", {}).items():  # images: CHW there, HWC here
+        have = features.get(key, {}).get("shape")
+        if have is None or sorted(have) != sorted(feat["shape"]):
+            raise TrainError(
+                f"--init-from {req.init_from} reads {key} {feat['shape']}; the {layout} "
+                f"dataset has {have or 'none'}"
+            )
+    rec = training_record(str(req.init_from))
+    before = rec.get("init_from") or {}
+    return {
+        "checkpoint": str(req.init_from),
+        "step": int(rec.get("step") or 0) + int(before.get("step", 0)),
+        "train_s": round(float(rec.get("train_s") or 0.0) + float(before.get("train_s", 0.0)), 1),
+        "scenarios": rec.get("scenarios") or {},
+    }
 
 
 def parse_step(text: str) -> int:
@@ -210,6 +254,7 @@ def train(req: TrainRequest, echo=print) -> Path:
         )
     if req.out.exists() and not req.resume:
         raise TrainError(f"{req.out} exists: pass --resume to continue it, or choose a new --out")
+    parent = parent_of(req, preset, layout)
     device = req.device or default_device()
     amp = use_amp(req.amp, device)
     args = lerobot_args(req, preset, device, layout, amp)
@@ -228,7 +273,8 @@ def train(req: TrainRequest, echo=print) -> Path:
             "layout": layout,
             "image_size": meta["image_size"],
             # every scene it learnt from, so an evaluation can keep clear of them
-            "scenarios": merge(dataset_scenarios(req.dataset), req.parent_scenarios),
+            "scenarios": merge(dataset_scenarios(req.dataset), (parent or {}).get("scenarios")),
+            "init_from": parent,
             "device": device,
             "amp": amp,
             "augment": augmented(req, preset),

@@ -282,6 +282,7 @@ class RobotRunner:
         except Exception as err:  # noqa: BLE001 - no description: nothing may be sent
             self._fail(f"no description from robot {self.rid}: {err}")
             return
+        answered = None  # lockstep: the tick answered last (tick 0 repeats until owned)
         while not self._stop.is_set():
             try:
                 js = self._ticks.get(timeout=0.1)
@@ -289,6 +290,9 @@ class RobotRunner:
                 continue
             if self.state != PolicyState.RUNNING:
                 continue
+            if self.lockstep and js.tick is not None and js.tick == answered:
+                continue
+            answered = js.tick
             try:
                 if not self._answer(js):
                     return

@@ -257,11 +257,12 @@ class TeleopBridge:
                 continue
             js = got[0]
             if js.tick is not None and js.tick == last_tick:
-                continue
-            last_tick = js.tick
+                continue  # answered already (a lockstep robot repeats tick 0 until owned)
             if self._owner != self.client_id:
                 self.q_cmd = None
+                last_tick = None
                 continue
+            last_tick = js.tick
             try:
                 self.pub_cmd.put(self.command_for(js))
             except Exception as err:  # noqa: BLE001 - one bad tick must not stop the bridge
