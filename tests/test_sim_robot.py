@@ -254,10 +254,11 @@ def test_safety_clamps_rejects_and_holds(client, session):
 
 
 def run_lockstep(
-    client: Client, ticks: int = 100, claim_after_s: float = 0.0
+    client: Client, ticks: int = 100, claim_after_s: float = 0.0, answer_after_s: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
     time.sleep(claim_after_s)
     assert client.control("claim").ok
+    time.sleep(answer_after_s)  # an owner still loading: tick 0 waits for its answer
     client.joints.drain()
     client.wrench.drain()
     joints, wrench = [], []
@@ -291,12 +292,14 @@ def test_lockstep_is_bit_identical_across_runs(router, session):
         c = Client(session)
         c.latest_joints(timeout=10)
         runs = []
-        for late in (0.0, 0.5):  # the second claim comes 25 idle ticks late: it must not matter
+        # the second claim comes 25 idle ticks late, and its first answer 1.5 s after the
+        # claim, past lockstep_timeout_s: neither may matter
+        for late in (0.0, 0.5):
             reply = query(
                 session, keys.sim_reset(RID), s.SimResetRequest(seed=4), s.SimResetReply, timeout=30
             )
             assert reply.ok
-            runs.append(run_lockstep(c, claim_after_s=late))
+            runs.append(run_lockstep(c, claim_after_s=late, answer_after_s=3 * late))
         (j1, w1), (j2, w2) = runs
         assert np.array_equal(j1, j2)
         n = min(len(w1), len(w2))
