@@ -98,6 +98,7 @@ class RobotNode:
         self.mode = RobotMode.IDLE
         self.tick = 0
         self._at_start = self.lockstep  # tick 0 waits for the first owner (lockstep)
+        self._status_wall_due = 0.0  # monotonic time of the next status while tick 0 waits
         self._start_images_sent = False
         self.hold_target: np.ndarray | None = None
         self._seen_decode_rejects = 0
@@ -301,7 +302,7 @@ class RobotNode:
                 if self.latest_cmd is not None and self.latest_cmd.tick == self.tick:
                     return
             if first:  # the status first: the bridge answers once it sees itself the owner
-                self._maybe_status()
+                self._status_on_wall_clock()
                 self.pub_joints.put(self._joint_msg())
 
     # ------------------------------------------------------------------ publishing
@@ -441,8 +442,17 @@ class RobotNode:
             for cam in self.cameras.values():
                 cam.submit(self.stamp(self.sim.time_ns), self.sim.data.qpos.copy())
             self._start_images_sent = True
-        self._maybe_status()
+        self._status_on_wall_clock()
         time.sleep(TICK_S)
+
+    def _status_on_wall_clock(self) -> None:
+        """While tick 0 waits, sim time stands still: the 1 Hz status goes by wall time
+        then, or the fleet would take a robot that waits for its owner for a dead one."""
+        now = time.monotonic()
+        if now >= self._status_wall_due:
+            self._status_wall_due = now + self.s.status_period_s
+            self._status_dirty = True
+        self._maybe_status()
 
     def _sleep_until(self, sim_ns: int) -> None:
         """Realtime: wait for the wall time of a sim instant. Lockstep: never wait."""

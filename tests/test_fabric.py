@@ -88,7 +88,13 @@ def test_malformed_payloads_are_rejected_and_counted_while_good_ones_flow(sessio
         assert got[0].position[0] == float(i)
         received += 1
     assert received == len(bad_payloads)
-    stats = peer_stats(session)["JointState"]
+    # each bad payload comes on another publisher than the good one after it, and Zenoh
+    # orders messages per publisher only: the last may still be on its way (seen in CI)
+    end = time.monotonic() + 5.0
+    while (stats := peer_stats(session)["JointState"])["rejected"] < len(bad_payloads):
+        if time.monotonic() > end:
+            break
+        time.sleep(0.1)
     assert stats["rejected"] == len(bad_payloads)
     assert stats["received"] == len(bad_payloads)
     assert stats["gaps"] == 0
