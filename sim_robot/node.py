@@ -294,16 +294,19 @@ class RobotNode:
             with self._cmd_ready:
                 if self.owner is None:
                     return
-                answered = self.latest_cmd is not None and self.latest_cmd.tick == self.tick
                 remaining = end - time.monotonic()
-                if answered or remaining <= 0 or self.stop_event.is_set():
+                if self._answered() or remaining <= 0 or self.stop_event.is_set():
                     return
                 self._cmd_ready.wait(min(remaining, TICK_S) if first else remaining)
-                if self.latest_cmd is not None and self.latest_cmd.tick == self.tick:
+                if self._answered():
                     return
             if first:  # the status first: the bridge answers once it sees itself the owner
                 self._status_on_wall_clock()
                 self.pub_joints.put(self._joint_msg())
+
+    def _answered(self) -> bool:
+        """Whether the owner's latest command answers this tick (call with the lock held)."""
+        return self.latest_cmd is not None and self.latest_cmd.tick == self.tick
 
     # ------------------------------------------------------------------ publishing
     def _joint_msg(self) -> JointState:

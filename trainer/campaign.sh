@@ -71,7 +71,6 @@ collect_chunk() {  # first seed: collect a chunk, or finish a half-done one
 # COLLECTORS chunks at once, each its own stack (its own router on a free port): a
 # lockstep episode keeps about one core busy, so two use the machine's two.
 running=0
-say "collect seeds $FIRST_SEED..$((LAST_SEED - 1))"
 for ((first = FIRST_SEED; first < LAST_SEED; first += CHUNK)); do
     collect_chunk "$first" &
     if ((++running >= COLLECTORS)); then
