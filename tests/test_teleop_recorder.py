@@ -310,22 +310,29 @@ def test_inspect_shows_nominal_rates_and_no_drops(realtime_episode):
         "sim/truth": 10,
     }
     # a camera frame the robot had no CPU to render is skipped and counted in its status
-    # (a busy machine does that in realtime); published plus skipped is the nominal rate
-    statuses = [
-        s.decode(s.RobotStatus, r.data)
-        for r in read_messages(realtime_episode)
-        if r.key == keys.status(RID)
-    ]
+    # (a busy machine does that in realtime); published plus skipped is the nominal rate.
+    # The 1 Hz status counts every sample stamped up to its own stamp, so frames and
+    # skips are compared over the same window: from the first status to the last.
+    records = list(read_messages(realtime_episode))
+    statuses = [s.decode(s.RobotStatus, r.data) for r in records if r.key == keys.status(RID)]
     first, last = statuses[0], statuses[-1]
+    window_s = (last.stamp_ns - first.stamp_ns) / 1e9
+    assert window_s >= INSPECT_S * 0.9
     for key, hz in nominal.items():
         ch = channels[f"robot/{RID}/{key}"]
-        skipped = 0
-        if key.startswith("camera/"):
-            field = f"{key.split('/')[1]}_frames_skipped"
-            skipped = getattr(last, field) - getattr(first, field)
         span_s = (ch.last_ns - ch.first_ns) / 1e9
-        assert (ch.count - 1 + skipped) / span_s == pytest.approx(hz, rel=0.03), (key, skipped)
         assert ch.drops == 0, key  # nothing lost between robot and file
+        if not key.startswith("camera/"):
+            assert (ch.count - 1) / span_s == pytest.approx(hz, rel=0.03), key
+            continue
+        field = f"{key.split('/')[1]}_frames_skipped"
+        skipped = getattr(last, field) - getattr(first, field)
+        inside = sum(
+            1
+            for r in records
+            if r.key == f"robot/{RID}/{key}" and first.stamp_ns < r.pub_ns <= last.stamp_ns
+        )
+        assert (inside + skipped) / window_s == pytest.approx(hz, rel=0.03), (key, skipped)
         assert ch.count + skipped >= hz * INSPECT_S * 0.97
     assert meta["episode"]["stop_reason"] == "recorder stopped"
     # the robot's description rides in the file: offline tools build its body from it

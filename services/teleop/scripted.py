@@ -380,6 +380,8 @@ class ScriptedOperator:
         while not self.stop_event.is_set():
             with self._handover_lock:
                 req, self._handover = self._handover, None
+                if req is not None:  # taken here: a repeat arriving now is not served twice
+                    self._taken.add(req.handover_id)
             if req is None:
                 time.sleep(0.05)
                 continue
