@@ -39,6 +39,7 @@ def test_help(module):
         ("recorder", "plot"),
         ("trainer", "train"),
         ("trainer", "export"),
+        ("trainer", "chain"),
     ],
 )
 def test_subcommand_help(command):

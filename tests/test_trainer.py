@@ -14,12 +14,17 @@ import pytest
 from recorder.convert import ConvertOptions, convert
 from tests import synthetic_episode as syn
 from tests.conftest import ROOT, output_after_stop
+from trainer.report import training_record
 from trainer.train import StepClock, use_amp
 
 
 def _train(*args: str) -> subprocess.CompletedProcess:
+    return _trainer("train", *args)
+
+
+def _trainer(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "trainer", "train", *args],
+        [sys.executable, "-m", "trainer", *args],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -89,6 +94,9 @@ def test_tiny_ftact_trains_resumes_and_plots(ftact_dataset, tmp_path):
     assert again["step"] == 30 and again["invocations"] == 2 and again["wall_s"] > run["wall_s"]
     assert again["train_s"] > run["train_s"]
     assert again["init_from"] is None
+    # an older checkpoint knows its own training time: loss.csv keeps it row by row
+    older = training_record(str(out / "checkpoints" / "000020" / "pretrained_model"))
+    assert older["step"] == 20 and older["train_s"] == run["train_s"] > 0
 
 
 @pytest.mark.timeout(600)
@@ -141,6 +149,19 @@ def test_a_warm_start_learns_on_from_a_shipped_model(ftact_dataset, tmp_path):
                   "--out", str(tmp_path / "wrong"), "--init-from", str(shipped))  # fmt: skip
     assert proc.returncode == 2 and "observation.state" in proc.stderr, proc.stderr[-2000:]
     assert not (tmp_path / "wrong").exists()
+
+    # the child ships in its parent's place with the chain's curve: the parent's rows, then
+    # its own moved on by the parent's 10 steps (the next link's export goes on from it)
+    export_checkpoint(child_run / "checkpoints" / "last" / "pretrained_model", shipped, True)
+    rows = [r.split(",") for r in (shipped / "chain_loss.csv").read_text().splitlines()[1:]]
+    steps = [(int(s), int(link)) for s, _, link in rows]
+    assert steps == [(5, 1), (10, 1), (15, 2), (20, 2), (25, 2)]
+    assert (shipped / "chain_loss.png").read_bytes()[:4] == b"\x89PNG"
+    png = tmp_path / "chain.png"
+    proc = _trainer("chain", str(shipped), "--out", str(png))
+    assert proc.returncode == 0 and png.read_bytes()[:4] == b"\x89PNG", proc.stderr[-2000:]
+    proc = _trainer("chain", str(parent_run), "--out", str(png))  # a run, not an export
+    assert proc.returncode == 2 and "chain_loss.csv" in proc.stderr
 
 
 def test_sigterm_stops_lerobot_train_too(ftact_dataset, tmp_path):

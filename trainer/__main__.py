@@ -435,6 +435,24 @@ def export_cmd(
     )
 
 
+@app.command("chain")
+def chain_cmd(
+    models: Annotated[
+        list[Path], typer.Argument(help="Shipped model folders, e.g. models/ftact models/act.")
+    ],
+    out: Annotated[Path, typer.Option(help="PNG to write.")] = Path("docs/training_chain.png"),
+) -> None:
+    """Plot the training chain: each model's loss over the total steps of its links (the
+    chain_loss.csv its export wrote), with the step where each link began."""
+    from trainer.chain import CHAIN_CSV, plot_chain
+
+    missing = [str(m) for m in models if not (m / CHAIN_CSV).is_file()]
+    if missing:
+        typer.echo(f"trainer chain: no {CHAIN_CSV} in {', '.join(missing)}", err=True)
+        raise typer.Exit(2)
+    typer.echo(f"written: {plot_chain(models, out)}")
+
+
 @app.command("table")
 def table_cmd(
     evals: Annotated[Path, typer.Option(help="Folder of eval JSONs.")] = Path("runs/evals"),

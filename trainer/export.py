@@ -6,7 +6,8 @@ lerobot loads it unchanged, since `load_state_dict` casts every tensor to the mo
 float32 parameters. The normalizer statistics keep their float32 (they are a few KB, and
 a rounded mean shifts every input). The run's training record (pnr_train.json, with the
 checkpoint's step and the scenes it was trained on, which `trainer eval` checks its
-seeds against) and its loss curve go along, so the folder is self-describing.
+seeds against) and its loss curve go along, so the folder is self-describing; so does
+the chain's curve (trainer/chain.py), the parent's and this run's loss on total steps.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ def export_checkpoint(checkpoint: Path, out: Path, replace: bool = False) -> dic
     import torch
     from safetensors.torch import load_file, save_file
 
+    from trainer.chain import CHAIN_PNG, chain_rows, plot_chain, write_chain
     from trainer.report import record_folder, training_record
 
     if not (checkpoint / "config.json").is_file() or not (checkpoint / WEIGHTS).is_file():
@@ -33,6 +35,9 @@ def export_checkpoint(checkpoint: Path, out: Path, replace: bool = False) -> dic
     record = training_record(str(checkpoint))
     if not record:
         raise ValueError(f"{checkpoint} has no training record (pnr_train.json) beside it")
+
+    run = record_folder(checkpoint)  # not None: the record was found there
+    chain = chain_rows(run, record)  # read before `out` is replaced: it may be the parent
 
     tmp = out.with_name(out.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -46,12 +51,15 @@ def export_checkpoint(checkpoint: Path, out: Path, replace: bool = False) -> dic
         for k, v in weights.items()
     }
     save_file(stored, tmp / WEIGHTS, metadata={"format": "pt", "exported_dtype": "bfloat16"})
-    run = record_folder(checkpoint)  # not None: the record was found there
     for name in ("loss.csv", "loss.png"):
         if (run / name).is_file():
             shutil.copy2(run / name, tmp / name)
+    if chain:
+        write_chain(chain, tmp)
     record = {**record, "exported_from": str(checkpoint), "weights_dtype": "bfloat16"}
     (tmp / RECORD).write_text(json.dumps(record, indent=2))
+    if chain:
+        plot_chain([tmp], tmp / CHAIN_PNG)
     if out.exists():
         shutil.rmtree(out)
     tmp.rename(out)

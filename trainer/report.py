@@ -20,8 +20,9 @@ def record_folder(checkpoint: str | Path) -> Path | None:
 def training_record(checkpoint: str) -> dict:
     """The run's pnr_train.json (see trainer.train.RunRecord), or {} for foreign checkpoints.
 
-    A checkpoint older than the run's newest gets its own step; the run's times then
-    describe the run, not this checkpoint, and are left out."""
+    A checkpoint older than the run's newest gets its own step, and its training time
+    from the run's loss.csv where that row has it; wall time describes the whole run and
+    is left out."""
     folder = record_folder(checkpoint)
     if folder is None:
         return {}
@@ -30,8 +31,23 @@ def training_record(checkpoint: str) -> dict:
     if step_file.is_file():
         step = int(json.loads(step_file.read_text())["step"])
         if step != rec.get("step"):
-            rec.update(step=step, run_step=rec.get("step"), train_s=None, wall_s=None)
+            rec.update(step=step, run_step=rec.get("step"), wall_s=None)
+            rec["train_s"] = _train_s_at(folder, step)
     return rec
+
+
+def _train_s_at(folder: Path, step: int) -> float | None:
+    """The run's training time at `step`, from its loss.csv (None where not written)."""
+    import csv
+
+    path = folder / "loss.csv"
+    if not path.is_file():
+        return None
+    with open(path) as f:
+        for row in csv.DictReader(f):
+            if int(row["step"]) == step and row.get("train_s"):
+                return float(row["train_s"])
+    return None
 
 
 def record_of(ev: dict) -> dict:

@@ -292,10 +292,10 @@ def train(req: TrainRequest, echo=print) -> Path:
             m = LOSS_LINE.search(line)
             if m:
                 step = clock.next(m.group(1))
-                curve.add(step, float(m.group(2)))
                 timers = STEP_TIME.search(line)
                 per_step = sum(map(float, timers.groups())) if timers else 0.0
                 record.update(step, per_step * clock.log_freq)
+                curve.add(step, float(m.group(2)), record.doc["train_s"])
     except KeyboardInterrupt:
         proc.terminate()
         proc.wait(30)
@@ -363,7 +363,9 @@ class RunRecord:
 
 class LossCurve:
     """loss.csv and loss.png next to the checkpoints, appended across resumes. A resume
-    retrains the steps after its checkpoint, so their old rows are dropped first."""
+    retrains the steps after its checkpoint, so their old rows are dropped first. Each
+    row keeps the run's training time up to it, so a checkpoint older than the run's
+    last step still knows its own (trainer.report.training_record)."""
 
     def __init__(self, out: Path, start_step: int = 0):
         self.csv = out / "loss.csv"
@@ -374,12 +376,12 @@ class LossCurve:
             kept = [r for r in rows if r and int(r.split(",")[0]) <= start_step]
             self.csv.write_text("\n".join([head, *kept]) + "\n")
 
-    def add(self, step: int, loss: float) -> None:
+    def add(self, step: int, loss: float, train_s: float) -> None:
         if not self.csv.is_file():
             self.csv.parent.mkdir(parents=True, exist_ok=True)
-            self.csv.write_text("step,loss\n")
+            self.csv.write_text("step,loss,train_s\n")
         with open(self.csv, "a") as f:
-            f.write(f"{step},{loss}\n")
+            f.write(f"{step},{loss},{train_s}\n")
         if time.monotonic() - self._last_plot > 30:
             self.plot()
 
