@@ -12,6 +12,8 @@ import csv
 import json
 from pathlib import Path
 
+from trainer.train import read_loss_csv
+
 CHAIN_CSV = "chain_loss.csv"
 CHAIN_PNG = "chain_loss.png"
 Row = tuple[int, float, int]  # total step, loss, link
@@ -19,11 +21,7 @@ Row = tuple[int, float, int]  # total step, loss, link
 
 def read_loss(folder: Path) -> list[tuple[int, float]]:
     """A run's own loss.csv rows (step, loss); [] if it has none."""
-    path = folder / "loss.csv"
-    if not path.is_file():
-        return []
-    with open(path) as f:
-        return [(int(r["step"]), float(r["loss"])) for r in csv.DictReader(f)]
+    return [(step, loss) for step, loss, _ in read_loss_csv(folder)]
 
 
 def read_chain(folder: Path) -> list[Row]:

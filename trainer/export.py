@@ -54,11 +54,10 @@ def export_checkpoint(checkpoint: Path, out: Path, replace: bool = False) -> dic
     for name in ("loss.csv", "loss.png"):
         if (run / name).is_file():
             shutil.copy2(run / name, tmp / name)
-    if chain:
-        write_chain(chain, tmp)
     record = {**record, "exported_from": str(checkpoint), "weights_dtype": "bfloat16"}
     (tmp / RECORD).write_text(json.dumps(record, indent=2))
-    if chain:
+    if chain:  # its plot names the variant from the record written just above
+        write_chain(chain, tmp)
         plot_chain([tmp], tmp / CHAIN_PNG)
     if out.exists():
         shutil.rmtree(out)

@@ -38,16 +38,9 @@ def training_record(checkpoint: str) -> dict:
 
 def _train_s_at(folder: Path, step: int) -> float | None:
     """The run's training time at `step`, from its loss.csv (None where not written)."""
-    import csv
+    from trainer.train import read_loss_csv
 
-    path = folder / "loss.csv"
-    if not path.is_file():
-        return None
-    with open(path) as f:
-        for row in csv.DictReader(f):
-            if int(row["step"]) == step and row.get("train_s"):
-                return float(row["train_s"])
-    return None
+    return next((train_s for s, _, train_s in read_loss_csv(folder) if s == step), None)
 
 
 def record_of(ev: dict) -> dict:

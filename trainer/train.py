@@ -361,6 +361,21 @@ class RunRecord:
             self.path.write_text(json.dumps(self.doc, indent=2))
 
 
+def read_loss_csv(folder: Path) -> list[tuple[int, float, float | None]]:
+    """A run's loss.csv rows (step, loss, training time so far: None in rows written
+    before that column); [] if it has none."""
+    import csv
+
+    path = folder / "loss.csv"
+    if not path.is_file():
+        return []
+    with open(path) as f:
+        return [
+            (int(r["step"]), float(r["loss"]), float(r["train_s"]) if r.get("train_s") else None)
+            for r in csv.DictReader(f)
+        ]
+
+
 class LossCurve:
     """loss.csv and loss.png next to the checkpoints, appended across resumes. A resume
     retrains the steps after its checkpoint, so their old rows are dropped first. Each
