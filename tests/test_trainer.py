@@ -163,6 +163,14 @@ def test_a_warm_start_learns_on_from_a_shipped_model(ftact_dataset, tmp_path):
     proc = _trainer("chain", str(parent_run), "--out", str(png))  # a run, not an export
     assert proc.returncode == 2 and "chain_loss.csv" in proc.stderr
 
+    # on the same disk the child trains on and ships again over its own earlier export:
+    # the parent's rows are still the chain's first link, not lost with the folder's record
+    proc = _train(*args[:-2], "--resume", "--steps", "20")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    export_checkpoint(child_run / "checkpoints" / "last" / "pretrained_model", shipped, True)
+    rows = [r.split(",") for r in (shipped / "chain_loss.csv").read_text().splitlines()[1:]]
+    assert [(int(s), int(link)) for s, _, link in rows] == [*steps, (30, 2)]
+
 
 def test_sigterm_stops_lerobot_train_too(ftact_dataset, tmp_path):
     out = tmp_path / "run"

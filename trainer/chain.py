@@ -3,7 +3,9 @@
 Each session on a new machine trains one link from the shipped model (`trainer train
 --init-from`), and only models/ outlives the machine. So the export writes the chain so
 far into the shipped folder (chain_loss.csv: the parent's chain, then this run's rows
-moved on by the parent's total steps), and the next link's export goes on from it.
+moved on by the parent's total steps), and the next link's export goes on from it. A
+session that finds the last one's disk resumes its run instead, and its export ships the
+same link again, longer, over the link's own earlier export.
 """
 
 from __future__ import annotations
@@ -41,10 +43,17 @@ def parent_chain(parent: dict) -> list[Row]:
     except (OSError, ValueError):
         return []
     own = int(rec.get("step") or 0)
-    before = int((rec.get("init_from") or {}).get("step", 0))
-    if own + before != int(parent["step"]):
-        return []  # replaced by another model since
+    inherited = rec.get("init_from") or {}
+    before = int(inherited.get("step", 0))
     rows = read_chain(folder)
+    if own + before != int(parent["step"]):
+        # replaced since: by an earlier export of a run with the same parent (this run
+        # resumed on the same disk and exported again), whose earlier links are the
+        # parent's chain; or by another model, whose rows say nothing of this parent
+        same_parent = before == int(parent["step"]) and inherited.get("train_s") == parent.get(
+            "train_s"
+        )
+        return [r for r in rows if r[2] < rows[-1][2]] if same_parent and rows else []
     if rows:
         return rows
     if before:
