@@ -16,8 +16,8 @@ from tests.conftest import ROOT
 
 STUB = r"""#!/usr/bin/env bash
 shift  # py
-echo "OMP=${OMP_NUM_THREADS:-} $*" >> calls.log
-[[ $1 == -c && $2 == *scenarios* ]] && exec python3 "$@"  # next_seed reads a real record
+all="$*"; echo "OMP=${OMP_NUM_THREADS:-} ${all//$'\n'/ }" >> calls.log  # a call a line
+[[ $1 == -c && $2 == *json.load* ]] && exec python3 "$@"  # the real records' readers
 arg() {  # the value of option $1 in the rest
   local k=$1; shift
   while [[ $# -gt 0 ]]; do [[ $1 == "$k" ]] && { echo "$2"; return; }; shift; done
@@ -30,7 +30,12 @@ case "$1 $2 $3" in
     for ((s = every; s < steps + every; s += every)); do
       ((s > steps)) && s=$steps; mkdir -p "$out/checkpoints/$(printf '%06d' "$s")"
     done
-    ln -sfn "$(printf '%06d' "$steps")" "$out/checkpoints/last"; echo "$steps" > "$out/step";;
+    ln -sfn "$(printf '%06d' "$steps")" "$out/checkpoints/last"; echo "$steps" > "$out/step"
+    parent=$(arg --init-from "$@")  # the record's parentage: the parent's total steps
+    if [[ -n $parent ]]; then python3 -c "import json, sys; r = json.load(open(sys.argv[1])); \
+      total = r['step'] + r.get('init_from', {}).get('step', 0); \
+      json.dump({'init_from': {'step': total}}, open(sys.argv[2], 'w'))" \
+      "$parent/pnr_train.json" "$out/pnr_train.json"; fi;;
   "-m trainer eval") echo '{}' > "$(arg --out "$@")";;
   "-m trainer table") echo table > "$(arg --out "$@")";;
   "-m trainer flywheel") ;;
@@ -120,7 +125,8 @@ def test_a_new_machine_goes_on_from_the_shipped_models_on_scenes_they_never_saw(
         shipped = root / "models" / variant
         shipped.mkdir(parents=True)
         (shipped / "config.json").write_text("{}")
-        record = {"step": 1300, "scenarios": {"trained": list(range(80))}}
+        # 300 steps of its own after a parent's 100: STEPS and MILESTONES count all 400
+        record = {"step": 300, "init_from": {"step": 100}, "scenarios": {"trained": [*range(80)]}}
         (shipped / "pnr_train.json").write_text(json.dumps(record))
     calls = _work(_campaign(root))
     collect = [c for c in calls if "recorder collect" in c]
@@ -128,9 +134,15 @@ def test_a_new_machine_goes_on_from_the_shipped_models_on_scenes_they_never_saw(
     starts = [c for c in calls if "trainer train" in c and "--resume" not in c]
     assert len(starts) == 2
     assert {c.split("--init-from ")[1].split()[0] for c in starts} == {"models/ftact", "models/act"}
+    assert all("--steps 100" in c for c in starts)  # to the chain's 500
+    evals = [c for c in calls if "trainer eval" in c]
+    assert "evals_500" in evals[0] and "checkpoints/000100/pretrained_model" in evals[0]
+    assert all("checkpoints/000600/pretrained_model" in c for c in evals[1:])  # the chain's 1000
+    assert "checkpoints/000600/pretrained_model" in calls[-1]  # the flywheel
     assert (root / "runs/campaign/first_seed").read_text().strip() == "80"
 
-    # the session's end ships its models; a rerun on the same disk keeps its own seeds
-    record["scenarios"]["trained"] = list(range(84))
+    # the session's end ships its models; a rerun on the same disk keeps its own seeds,
+    # and its steps still count from the parent its runs started from, not the new export
+    record.update(step=600, init_from={"step": 400}, scenarios={"trained": list(range(84))})
     (root / "models/ftact/pnr_train.json").write_text(json.dumps(record))
     assert not [c for c in _work(_campaign(root)) if "collect" in c or "trainer train" in c]

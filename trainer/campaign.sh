@@ -12,6 +12,9 @@
 # each policy from it (`trainer train --init-from`) and collects scenes it never saw, from
 # the seed after the last one in its training record (runs/campaign/first_seed keeps the
 # choice, so a rerun on the same disk resumes instead). INIT_FROM= (empty) starts from scratch.
+# STEPS and MILESTONES count the chain's steps, every link's: a link from a model that
+# trained 1,700 steps trains 8,300 of its own to reach STEPS=10000, and its evaluations
+# are the chain's (runs/campaign/evals_6000 at 6,000 in all).
 #
 # Steps: collect EPISODES scripted episodes (trained split, store variation, seeds from
 # FIRST_SEED, in chunks of CHUNK, each its own folder, COLLECTORS chunks at once; a half-done
@@ -30,7 +33,7 @@ cd "$(dirname "$0")/.."
 EPISODES=${EPISODES:-400}
 CHUNK=${CHUNK:-20}
 COLLECTORS=${COLLECTORS:-2}
-STEPS=${STEPS:-10000}
+STEPS=${STEPS:-10000}  # the chain's, counting the links before this campaign's runs
 MILESTONES=${MILESTONES:-6000}  # steps with a paired from-Press evaluation on the way to STEPS
 # A checkpoint every 100 steps: 6-13 min of the two runs side by side (3.7-7.8 s a step,
 # depending on the VM's day), the most a session's end loses; writing one takes 0.24 s.
@@ -109,6 +112,27 @@ if [[ ! -f data/campaign/ds_act/.done ]]; then  # the same frames without the wr
 fi
 autogroup_nice 0
 
+chain_base() {  # the chain's steps before this campaign's runs: their parent's total (0: none)
+    local shipped=
+    [[ -n $INIT_FROM && -f $INIT_FROM/ftact/config.json ]] && shipped=$INIT_FROM/ftact/pnr_train.json
+    py -c "
+import json, os, sys
+run, shipped = sys.argv[1:]
+if os.path.isfile(run):  # this campaign's run: what it started from (models/ moves on)
+    print((json.load(open(run)).get('init_from') or {}).get('step', 0))
+elif os.path.isfile(shipped):  # a new run starts from the shipped model: its own steps and its parents'
+    rec = json.load(open(shipped))
+    print(int(rec.get('step') or 0) + int((rec.get('init_from') or {}).get('step', 0)))
+else:
+    print(0)" runs/campaign/ftact/pnr_train.json "$shipped"
+}
+BASE=$(chain_base)
+if ((BASE >= STEPS)); then
+    say "the chain has trained $BASE steps, STEPS=$STEPS: nothing left to train"
+    exit 1
+fi
+mine() { echo $(($1 - BASE)); }  # a chain step as this campaign's runs count it
+
 step_of() {  # the step of a run's newest checkpoint (0: none yet)
     py -c "import sys; from pathlib import Path; from trainer.train import last_step; print(last_step(Path(sys.argv[1])))" "$1"
 }
@@ -121,7 +145,7 @@ prune_checkpoints() {  # run folder: drop the checkpoints nothing will read agai
         [[ $(basename "$dir") == "$newest" ]] && continue
         step=$((10#$(basename "$dir")))
         ((step % 1000 == 0)) && continue
-        [[ " $MILESTONES $STEPS " == *" $step "* ]] && continue
+        [[ " $(mine "$MILESTONES") $(mine "$STEPS") " == *" $step "* ]] && continue
         rm -rf "$dir"
     done
 }
@@ -150,25 +174,25 @@ train_to() {  # variant, step: train the variant's run, or resume it, up to that
 # and place take 11-12 s (the whole task's 45 s is 2.4x its 19 s; this is 2.6x), and a
 # policy that fails would otherwise hold each trial for 45 s.
 FROM_PRESS=(--from-stage press --split trained --max-sim-s 30)
-evaluate() {  # folder, name, step, then eval's own options
+evaluate() {  # folder, name, the chain's step, then eval's own options
     local dir=$1 name=$2 step=$3 out=$1/$2.json
     shift 3
     [[ -f $out ]] && return 0
     mkdir -p "$dir"
-    say "eval $name at step $step"
+    say "eval $name at step $step (the runs' $(mine "$step"))"
     local ck resume=()
-    ck=checkpoints/$(printf '%06d' "$step")/pretrained_model
+    ck=checkpoints/$(printf '%06d' "$(mine "$step")")/pretrained_model
     [[ -f $out.partial.jsonl ]] && resume=(--resume)
     py -m trainer eval --checkpoint "runs/campaign/ftact/$ck" --compare "runs/campaign/act/$ck" \
         --trials "$TRIALS" --workers 2 --out "$out" "${resume[@]}" "$@" \
         >>"$LOG/eval_${name}_$step.log" 2>&1
 }
 for m in $MILESTONES $STEPS; do
-    ((m > STEPS)) && continue
+    ((m > STEPS || m <= BASE)) && continue  # (a milestone an earlier link passed: no checkpoint)
     autogroup_nice 19
-    train_to ftact "$m" &
+    train_to ftact "$(mine "$m")" &
     ft=$!
-    train_to act "$m" &
+    train_to act "$(mine "$m")" &
     act=$!
     wait "$ft"
     wait "$act"
@@ -191,7 +215,7 @@ py -m trainer table --evals "$EVALS" --out runs/campaign/RESULTS.md >>"$LOG/tabl
 # the flywheel's own scenes, the operator's interventions into a copy of the dataset, a
 # fine-tune, an evaluation on the fixed evaluation seeds (resumable: the same command).
 say "flywheel ($FLYWHEEL_ROUNDS rounds of $FLYWHEEL_RECOVERIES recoveries)"
-py -m trainer flywheel --checkpoint "runs/campaign/ftact/checkpoints/$(printf '%06d' "$STEPS")/pretrained_model" \
+py -m trainer flywheel --checkpoint "runs/campaign/ftact/checkpoints/$(printf '%06d' "$(mine "$STEPS")")/pretrained_model" \
     --dataset data/campaign/ds_ftact --out runs/campaign/flywheel --rounds "$FLYWHEEL_ROUNDS" \
     --recoveries "$FLYWHEEL_RECOVERIES" --eval-trials "$FLYWHEEL_EVAL_TRIALS" \
     >>"$LOG/flywheel.log" 2>&1
