@@ -11,13 +11,14 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
 
 from tests.conftest import ROOT
 
 STUB = r"""#!/usr/bin/env bash
 shift  # py
 all="$*"; echo "OMP=${OMP_NUM_THREADS:-} ${all//$'\n'/ }" >> calls.log  # a call a line
-[[ $1 == -c && $2 == *json.load* ]] && exec python3 "$@"  # the real records' readers
+[[ $1 == -c && $2 == *json.load* ]] && PYTHONPATH=$REPO exec "$PYTHON" "$@"  # the real readers
 arg() {  # the value of option $1 in the rest
   local k=$1; shift
   while [[ $# -gt 0 ]]; do [[ $1 == "$k" ]] && { echo "$2"; return; }; shift; done
@@ -52,7 +53,7 @@ def _campaign(root) -> list[str]:
     proc = subprocess.run(
         ["bash", "trainer/campaign.sh"],
         cwd=root,
-        env={**os.environ, **ENV},
+        env={**os.environ, **ENV, "REPO": str(ROOT), "PYTHON": sys.executable},
         capture_output=True,
         text=True,
         timeout=60,

@@ -120,9 +120,9 @@ import json, os, sys
 run, shipped = sys.argv[1:]
 if os.path.isfile(run):  # this campaign's run: what it started from (models/ moves on)
     print((json.load(open(run)).get('init_from') or {}).get('step', 0))
-elif os.path.isfile(shipped):  # a new run starts from the shipped model: its own steps and its parents'
-    rec = json.load(open(shipped))
-    print(int(rec.get('step') or 0) + int((rec.get('init_from') or {}).get('step', 0)))
+elif os.path.isfile(shipped):  # a new run starts from the shipped model: its steps and its parents'
+    from trainer.train import chain_steps
+    print(chain_steps(json.load(open(shipped))))
 else:
     print(0)" runs/campaign/ftact/pnr_train.json "$shipped"
 }

@@ -14,7 +14,7 @@ import csv
 import json
 from pathlib import Path
 
-from trainer.train import read_loss_csv
+from trainer.train import chain_steps, read_loss_csv
 
 CHAIN_CSV = "chain_loss.csv"
 CHAIN_PNG = "chain_loss.png"
@@ -42,11 +42,10 @@ def parent_chain(parent: dict) -> list[Row]:
         rec = json.loads((folder / "pnr_train.json").read_text())
     except (OSError, ValueError):
         return []
-    own = int(rec.get("step") or 0)
     inherited = rec.get("init_from") or {}
     before = int(inherited.get("step", 0))
     rows = read_chain(folder)
-    if own + before != int(parent["step"]):
+    if chain_steps(rec) != int(parent["step"]):
         # replaced since: by an earlier export of a run with the same parent (this run
         # resumed on the same disk and exported again), whose earlier links are the
         # parent's chain; or by another model, whose rows say nothing of this parent
@@ -58,7 +57,7 @@ def parent_chain(parent: dict) -> list[Row]:
         return rows
     if before:
         return []  # a later link exported without its chain: its parents' rows are unknown
-    return [(s, loss, 1) for s, loss in read_loss(folder) if s <= own]
+    return [(s, loss, 1) for s, loss in read_loss(folder) if s <= int(rec.get("step") or 0)]
 
 
 def chain_rows(run: Path, record: dict) -> list[Row]:

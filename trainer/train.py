@@ -182,6 +182,11 @@ def lerobot_args(
     return args
 
 
+def chain_steps(record: dict) -> int:
+    """A training record's steps in the whole chain: its own and its parents'."""
+    return int(record.get("step") or 0) + int((record.get("init_from") or {}).get("step", 0))
+
+
 def parent_of(req: TrainRequest, preset: Preset, layout: str) -> dict | None:
     """What a warm-started run inherits, kept in its record: the parent's checkpoint, its
     steps and training time counted back through its own parents, and the scenes it learnt
@@ -215,7 +220,7 @@ def parent_of(req: TrainRequest, preset: Preset, layout: str) -> dict | None:
     before = rec.get("init_from") or {}
     return {
         "checkpoint": str(req.init_from),
-        "step": int(rec.get("step") or 0) + int(before.get("step", 0)),
+        "step": chain_steps(rec),
         "train_s": round(float(rec.get("train_s") or 0.0) + float(before.get("train_s", 0.0)), 1),
         "scenarios": rec.get("scenarios") or {},
     }

@@ -297,14 +297,21 @@ class ScriptedOperator:
         )
         self.last_hand = hand
 
-    def _press_button(self, hand: Hand, name: str, ticks: int = 3) -> None:
+    def _press_button(self, hand: Hand, name: str, ticks: int = 3, since: int | None = None):
+        """Press and release `name`; with `since` (a robot_vanished count), not if the
+        robot has gone offline since: returns whether the press went out whole."""
+        pressed = True
         for _ in range(ticks):
             js = self._next_joints()
+            if since is not None and self.robot_vanished != since:
+                pressed = False
+                break
             setattr(hand, name, True)
             self._publish(hand, js.stamp_ns, None)
         setattr(hand, name, False)
         js = self._next_joints()
         self._publish(hand, js.stamp_ns, None)
+        return pressed
 
     def _wait_owner(self, client_id: str, timeout: float = 10.0) -> bool:
         end = time.monotonic() + timeout
@@ -317,18 +324,23 @@ class ScriptedOperator:
                 return True
         return False
 
-    def drive(self, plan: Generator, hand: Hand, style: Style) -> Outcome:
+    def drive(self, plan: Generator, hand: Hand, style: Style, since: int | None = None) -> Outcome:
         """Feed the plan one robot tick at a time (works in realtime and lockstep).
 
         An operator who sees the robot's status name another owner has lost the robot
         (the supervisor took it back, or gave it away after a router restart) and drops
         the task: going on would drive it again the moment control comes back for
-        another reason, a new handover with the bottle somewhere else."""
+        another reason, a new handover with the bottle somewhere else. With `since` (a
+        handover's robot_vanished count) it also drops the task when the robot has gone
+        offline since: the supervisor has failed that recovery."""
         outcome = Outcome.FAILURE
         me = self.s.teleop_id()
         self.sub_status.drain()  # what it showed before this task is not news
         while not self.stop_event.is_set():
             js = self._next_joints()
+            if since is not None and self.robot_vanished != since:
+                log.warning("%s went offline: task dropped", self.rid)
+                break
             st = self.sub_status.drain()
             if st is not None and st.owner != me:
                 log.warning("lost control of %s to %s: task dropped", self.rid, st.owner)
@@ -411,15 +423,17 @@ class ScriptedOperator:
         self.sub_joints.drain()
         hand = self._hand_now()  # (waits for the robot through a router's restart)
         hand.engage = False
+        # The supervisor ends a handover whose robot went offline, as this operator sees
+        # it: an A after that would claim the robot again, which the next recovery needs.
+        # The A waits on the robot's ticks, so a router restart can come before it, in
+        # its middle (no A then) or between it and the claim (ended with B).
         if self.robot_vanished != vanished:
-            # the supervisor ends a handover whose robot went offline, as this operator
-            # sees it: an A now would claim the robot again, which the next recovery needs
-            log.warning("handover %s is over (%s went offline): task dropped",
-                        req.handover_id, self.rid)  # fmt: skip
-            self._answer(req, HandoverStatus.FINISHED, Outcome.FAILURE)
-            return Outcome.FAILURE
-        self._press_button(hand, "a")  # starts the intervention session (recorded)
-        self._wait_owner(self.s.teleop_id())
+            return self._drop(req)
+        if self._press_button(hand, "a", since=vanished):  # the intervention session
+            self._wait_owner(self.s.teleop_id())
+        if self.robot_vanished != vanished:
+            self._press_button(hand, "b")  # ends a session the A started, if it did
+            return self._drop(req)
         truth = self.truth()
         bottle = self._bottle(truth)
         if self._held(truth):
@@ -432,7 +446,8 @@ class ScriptedOperator:
         if back is not None and order.index(start) >= order.index(back):
             back = None  # already past it: finish the task
         hand.engage = True
-        outcome = self.drive(self.plan(hand, style, start, stop_at=back), hand, style)
+        plan = self.plan(hand, style, start, stop_at=back)
+        outcome = self.drive(plan, hand, style, since=vanished)
         hand.engage = False
         self._press_button(hand, "a" if outcome == Outcome.SUCCESS else "b")
         handback = back is not None and outcome == Outcome.SUCCESS
@@ -443,6 +458,12 @@ class ScriptedOperator:
             self._answer(req, HandoverStatus.FINISHED, outcome)
             log.info("handover %s finished: %s", req.handover_id, outcome)
         return outcome
+
+    def _drop(self, req: HandoverRequest) -> Outcome:
+        log.warning("handover %s is over (%s went offline): task dropped", req.handover_id,
+                    self.rid)  # fmt: skip
+        self._answer(req, HandoverStatus.FINISHED, Outcome.FAILURE)
+        return Outcome.FAILURE
 
     def close(self) -> None:
         self.stop_event.set()
