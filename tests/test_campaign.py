@@ -33,9 +33,9 @@ case "$1 $2 $3" in
     done
     ln -sfn "$(printf '%06d' "$steps")" "$out/checkpoints/last"; echo "$steps" > "$out/step"
     parent=$(arg --init-from "$@")  # the record's parentage: the parent's total steps
-    if [[ -n $parent ]]; then python3 -c "import json, sys; r = json.load(open(sys.argv[1])); \
-      total = r['step'] + r.get('init_from', {}).get('step', 0); \
-      json.dump({'init_from': {'step': total}}, open(sys.argv[2], 'w'))" \
+    if [[ -n $parent ]]; then PYTHONPATH=$REPO "$PYTHON" -c "import json, sys; \
+      from trainer.train import chain_steps; r = json.load(open(sys.argv[1])); \
+      json.dump({'init_from': {'step': chain_steps(r)}}, open(sys.argv[2], 'w'))" \
       "$parent/pnr_train.json" "$out/pnr_train.json"; fi;;
   "-m trainer eval") echo '{}' > "$(arg --out "$@")";;
   "-m trainer table") echo table > "$(arg --out "$@")";;

@@ -297,13 +297,19 @@ class ScriptedOperator:
         )
         self.last_hand = hand
 
-    def _press_button(self, hand: Hand, name: str, ticks: int = 3, since: int | None = None):
+    def _offline_since(self, since: int | None) -> bool:
+        """Whether the robot's liveliness went after `since` (a robot_vanished count)."""
+        return since is not None and self.robot_vanished != since
+
+    def _press_button(
+        self, hand: Hand, name: str, ticks: int = 3, since: int | None = None
+    ) -> bool:
         """Press and release `name`; with `since` (a robot_vanished count), not if the
         robot has gone offline since: returns whether the press went out whole."""
         pressed = True
         for _ in range(ticks):
             js = self._next_joints()
-            if since is not None and self.robot_vanished != since:
+            if self._offline_since(since):
                 pressed = False
                 break
             setattr(hand, name, True)
@@ -338,7 +344,7 @@ class ScriptedOperator:
         self.sub_status.drain()  # what it showed before this task is not news
         while not self.stop_event.is_set():
             js = self._next_joints()
-            if since is not None and self.robot_vanished != since:
+            if self._offline_since(since):
                 log.warning("%s went offline: task dropped", self.rid)
                 break
             st = self.sub_status.drain()
@@ -425,14 +431,14 @@ class ScriptedOperator:
         hand.engage = False
         # The supervisor ends a handover whose robot went offline, as this operator sees
         # it: an A after that would claim the robot again, which the next recovery needs.
-        # The A waits on the robot's ticks, so a router restart can come before it, in
+        # The A waits on the robot's ticks, so a router restart can come before it or in
         # its middle (no A then) or between it and the claim (ended with B).
-        if self.robot_vanished != vanished:
-            return self._drop(req)
-        if self._press_button(hand, "a", since=vanished):  # the intervention session
+        pressed = self._press_button(hand, "a", since=vanished)  # the intervention session
+        if pressed:
             self._wait_owner(self.s.teleop_id())
-        if self.robot_vanished != vanished:
-            self._press_button(hand, "b")  # ends a session the A started, if it did
+        if self._offline_since(vanished):
+            if pressed:
+                self._press_button(hand, "b")  # ends the session the A started
             return self._drop(req)
         truth = self.truth()
         bottle = self._bottle(truth)
