@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import psutil
 import pytest
@@ -178,16 +180,23 @@ def test_sigterm_stops_lerobot_train_too(ftact_dataset, tmp_path):
         [sys.executable, "-m", "trainer", "train", "--dataset", str(ftact_dataset),
          "--variant", "ftact", "--preset", "tiny", "--out", str(out), "--steps", "100000"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "PYTHONFAULTHANDLER": "1"},  # a crash on the way out says where
     )  # fmt: skip
     deadline = time.monotonic() + 240
     while not (out / "loss.csv").is_file():  # lerobot is training
         assert time.monotonic() < deadline and proc.poll() is None, output_after_stop(proc)[-2000:]
         time.sleep(0.5)
+    # the supervising parent asks torch in a child (torch_facts): torch beside OpenCV in one
+    # process can crash at exit, which turned this exit 130 into SIGSEGV in CI
+    maps = Path(f"/proc/{proc.pid}/maps").read_text()
+    assert "libtorch" not in maps, "the trainer parent loaded torch"
     children = psutil.Process(proc.pid).children(recursive=True)
     assert any("lerobot_train" in " ".join(c.cmdline()) for c in children)
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(60) == 130
-    assert "resume from the last checkpoint" in proc.stdout.read()
+    rc = proc.wait(60)
+    output = proc.stdout.read()
+    assert rc == 130, f"exit {rc}:\n{output[-4000:]}"
+    assert "resume from the last checkpoint" in output
     gone, alive = psutil.wait_procs(children, timeout=30)
     assert not alive, [c.cmdline() for c in alive]
 

@@ -320,3 +320,10 @@ def test_results_pair_ftact_with_act_on_the_same_seeds():
     policies = text.split("## Policies")[1].split("##")[0]
     assert policies.count("| FTACT (small) |") == 1 and policies.count("| ACT (small) |") == 1
     assert "| 104 / 86961 | 10000 | 3.5 h | cpu (bf16 autocast) |" in policies
+
+
+def test_a_chain_links_policy_row_counts_the_whole_chain():
+    ev = _ev("ftact", "trained", [0, 1], [True, False])
+    ev["training"].update(step=4500, train_s=23252.2, init_from={"step": 200, "train_s": 6036.6})
+    policies = results_markdown([ev], None).split("## Policies")[1].split("##")[0]
+    assert "| 4500 (4700 in the chain) | 6.5 h / 3.5 h; 8.1 h in the chain |" in policies

@@ -476,6 +476,8 @@ def table_cmd(
         png = out.parent / "results_ft.png"
         plot_episode(ft_episode, png)
         figure = png.name
+    elif (out.parent / "results_ft.png").is_file():  # the figure an earlier run drew stays
+        figure = "results_ft.png"
     out.parent.mkdir(parents=True, exist_ok=True)
     chart = None
     full = [r for r in results if not r.get("from_stage")]

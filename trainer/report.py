@@ -182,6 +182,8 @@ def eval_command(ev: dict) -> str:
 
 def training_table(evals: list[dict]) -> str:
     """One row per distinct checkpoint: the data, preset, steps and time that made it."""
+    from trainer.train import chain_steps, chain_train_s
+
     lines = [
         "| policy | checkpoint | dataset | episodes / frames | steps "
         "| training / wall time | device |",
@@ -200,6 +202,10 @@ def training_table(evals: list[dict]) -> str:
         times = " / ".join(f"{s / 3600:.1f} h" for s in (train_s, wall_s) if s) or "-"
         if wall_s and rec.get("invocations", 1) > 1:
             times += f" ({rec['invocations']} runs)"
+        steps = str(rec.get("step", "-"))
+        if rec.get("init_from"):  # a link of the training chain: the chain's totals too
+            steps += f" ({chain_steps(rec)} in the chain)"
+            times += f"; {chain_train_s(rec) / 3600:.1f} h in the chain"
         device = rec.get("device", "-") + (" (bf16 autocast)" if rec.get("amp") else "")
         episodes = str(rec.get("episodes", "-"))
         if rec.get("failed_episodes_left_out"):
@@ -208,7 +214,7 @@ def training_table(evals: list[dict]) -> str:
             f"| {policy_name(ev)} | `{shown(ev['checkpoint'])}` "
             f"| `{shown(rec.get('dataset', '-'))}` "
             f"({rec.get('layout', '-')}, {'x'.join(map(str, rec.get('image_size', [])))}) | "
-            f"{episodes} / {rec.get('frames', '-')} | {rec.get('step', '-')} | "
+            f"{episodes} / {rec.get('frames', '-')} | {steps} | "
             f"{times} | {device} |"
         )
     return "\n".join(lines)

@@ -9,6 +9,7 @@ log lines for the loss curve (CSV + PNG, refreshed as training goes).
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 import subprocess
@@ -81,16 +82,37 @@ def learnable_episodes(root: Path, include_failed: bool) -> tuple[list[int] | No
     return keep, len(records) - len(keep)
 
 
-def imagenet_weights_available() -> bool:
-    import torch
+# What the trainer asks torch, answered by a child process: this parent only supervises
+# lerobot-train, and torch loaded beside OpenCV (services.observation, through the CLI)
+# can crash the parent on its way out (SIGSEGV at exit; pytorch/pytorch#43834,
+# opencv/opencv-python#381), which turned a clean SIGTERM's exit 130 into -11 in CI.
+TORCH_FACTS = """
+import json, pathlib, torch
+print(json.dumps({
+    "cuda": torch.cuda.is_available(),
+    "amx": bool(torch.cpu._is_amx_tile_supported()),
+    "hub": str(pathlib.Path(torch.hub.get_dir()) / "checkpoints"),
+}))
+"""
 
-    return (Path(torch.hub.get_dir()) / "checkpoints" / IMAGENET_FILE).is_file()
+
+@functools.cache
+def torch_facts() -> dict:
+    """CUDA, AMX and the hub cache, as torch sees them (asked once, about 2-6 s)."""
+    proc = subprocess.run(
+        [sys.executable, "-c", TORCH_FACTS], capture_output=True, text=True, timeout=300
+    )
+    if proc.returncode != 0:
+        raise TrainError(f"torch cannot be loaded here: {proc.stderr.strip()[-500:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def imagenet_weights_available() -> bool:
+    return (Path(torch_facts()["hub"]) / IMAGENET_FILE).is_file()
 
 
 def default_device() -> str:
-    import torch
-
-    return "cuda" if torch.cuda.is_available() else "cpu"
+    return "cuda" if torch_facts()["cuda"] else "cpu"
 
 
 def use_amp(amp: str, device: str) -> bool:
@@ -104,9 +126,7 @@ def use_amp(amp: str, device: str) -> bool:
         return amp == "on"
     if device.startswith("cuda"):
         return True
-    import torch
-
-    return device == "cpu" and bool(torch.cpu._is_amx_tile_supported())
+    return device == "cpu" and torch_facts()["amx"]
 
 
 def augmented(req: TrainRequest, preset: Preset) -> bool:
@@ -187,6 +207,12 @@ def chain_steps(record: dict) -> int:
     return int(record.get("step") or 0) + int((record.get("init_from") or {}).get("step", 0))
 
 
+def chain_train_s(record: dict) -> float:
+    """A training record's training time in the whole chain: its own and its parents'."""
+    own = float(record.get("train_s") or 0.0)
+    return round(own + float((record.get("init_from") or {}).get("train_s", 0.0)), 1)
+
+
 def parent_of(req: TrainRequest, preset: Preset, layout: str) -> dict | None:
     """What a warm-started run inherits, kept in its record: the parent's checkpoint, its
     steps and training time counted back through its own parents, and the scenes it learnt
@@ -217,11 +243,10 @@ def parent_of(req: TrainRequest, preset: Preset, layout: str) -> dict | None:
                 f"dataset has {have or 'none'}"
             )
     rec = training_record(str(req.init_from))
-    before = rec.get("init_from") or {}
     return {
         "checkpoint": str(req.init_from),
         "step": chain_steps(rec),
-        "train_s": round(float(rec.get("train_s") or 0.0) + float(before.get("train_s", 0.0)), 1),
+        "train_s": chain_train_s(rec),
         "scenarios": rec.get("scenarios") or {},
     }
 
