@@ -17,7 +17,7 @@ from recorder.convert import ConvertOptions, convert
 from tests import synthetic_episode as syn
 from tests.conftest import ROOT, output_after_stop
 from trainer.report import training_record
-from trainer.train import StepClock, use_amp
+from trainer.train import StepClock, TrainError, torch_facts, use_amp
 
 
 def _train(*args: str) -> subprocess.CompletedProcess:
@@ -242,6 +242,17 @@ def test_refuses_what_cannot_be_right(ftact_dataset, tmp_path):
     )  # fmt: skip
     assert proc.returncode == 2 and "amp must be auto, on or off" in proc.stderr
     assert not any((tmp_path / name).exists() for name in "abd")
+
+
+def test_a_torch_that_cannot_load_is_a_clear_error(tmp_path, monkeypatch):
+    (tmp_path / "torch.py").write_text("raise ImportError('a broken torch install')\n")
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))  # the probe's child imports this one
+    torch_facts.cache_clear()
+    try:
+        with pytest.raises(TrainError, match="(?s)torch cannot be loaded here.*a broken torch"):
+            torch_facts()
+    finally:
+        torch_facts.cache_clear()
 
 
 def test_step_clock_counts_past_lerobots_rounded_steps():
