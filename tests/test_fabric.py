@@ -65,7 +65,11 @@ def test_round_trip_of_every_message_type(session, peer):
 
 
 def test_malformed_payloads_are_rejected_and_counted_while_good_ones_flow(session, peer):
-    raw = session.declare_publisher("test/in/JointState")
+    # BLOCK, as the good one: a DROP publisher may drop the 10 MB sample on a busy machine
+    # (seen in CI: 5 of 6 rejected), which is Zenoh's choice, not the subscriber's count
+    raw = session.declare_publisher(
+        "test/in/JointState", congestion_control=zenoh.CongestionControl.BLOCK
+    )
     good = TypedPublisher(session, "test/in/JointState", s.JointState, drop_when_congested=False)
     back = TypedSubscriber(session, "test/out/JointState", s.JointState, handler="queue")
     wait_matched(good)

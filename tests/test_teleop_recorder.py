@@ -277,6 +277,56 @@ def test_a_stop_pressed_right_after_a_start_comes_after_it(router, session):
             stop(p)
 
 
+def test_a_session_whose_control_is_taken_back_ends(router, session):
+    """The supervisor takes the robot back (or frees it after the robot went offline in a
+    handover) while a session is open: the bridge ends that session as a failure, so the
+    next operator's A starts a session instead of stopping the stale one."""
+    procs = start(router, clock="realtime", cameras=False)
+    try:
+        events = TypedSubscriber(session, keys.teleop_session(RID), s.TeleopSession,
+                                 handler="queue")  # fmt: skip
+        status = TypedSubscriber(session, keys.status(RID), s.RobotStatus, handler="latest")
+        pub = TypedPublisher(session, keys.teleop_vr(RID), s.VrInput, drop_when_congested=False)
+        time.sleep(1.0)  # both declarations have reached the bridge through the router
+        pose = {"position": [0.4, 0.0, 0.4], "orientation": [1.0, 0.0, 0.0, 0.0]}
+
+        def press_a() -> None:
+            for pressed in (True, False):
+                pub.put(s.VrInput(pose=pose, buttons=s.VrButtons(a=pressed), operator="tester"))
+
+        def owner_is(who: str | None, timeout: float = 10.0) -> bool:
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                st = status.recv(timeout=0.5)
+                if st is not None and st[0].owner == who:
+                    return True
+            return False
+
+        press_a()
+        got = events.recv(timeout=10.0)
+        assert got is not None and got[0].event == s.TeleopEvent.START
+        first = got[0].session_id
+        assert owner_is(f"teleop-{RID}")
+        take = s.ControlRequest(action="preempt", client_id="supervisor", source="policy")
+        assert query(session, keys.control(RID), take, s.ControlReply, timeout=5).ok
+        got = events.recv(timeout=10.0)
+        assert got is not None, "the session outlived its control"
+        assert (got[0].event, got[0].session_id) == (s.TeleopEvent.STOP, first)
+        assert got[0].outcome == s.Outcome.FAILURE
+        assert owner_is("supervisor", 3.0)  # it released nothing it no longer had
+        free = s.ControlRequest(action="release", client_id="supervisor", source="policy")
+        assert query(session, keys.control(RID), free, s.ControlReply, timeout=5).ok
+        press_a()  # the next A starts a new session
+        got = events.recv(timeout=10.0)
+        assert got is not None and got[0].event == s.TeleopEvent.START
+        assert got[0].session_id != first
+        pub.close()
+        events.close()
+    finally:
+        for p in procs:
+            stop(p)
+
+
 @pytest.fixture(scope="module")
 def shared_router():
     yield from router_process()

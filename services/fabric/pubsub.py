@@ -78,16 +78,20 @@ class TypedPublisher(Generic[M]):
         self, payload: bytes, attachment: bytes | None = None, encoding: str | None = None
     ) -> None:
         """Publish wire bytes as they are (recorder play keeps the recorded seqs)."""
-        self._pub.put(
-            payload, attachment=attachment, encoding=_encoding(encoding) if encoding else None
-        )
-        self.sent += 1
+        with self._lock:
+            self._pub.put(
+                payload, attachment=attachment, encoding=_encoding(encoding) if encoding else None
+            )
+            self.sent += 1
 
     def close(self) -> None:
-        try:
-            self._pub.undeclare()
-        except zenoh.ZError:
-            pass
+        # under the lock: undeclaring while another thread's put holds the native publisher
+        # raised "RuntimeError: Already borrowed" (a scripted operator closed mid-answer)
+        with self._lock:
+            try:
+                self._pub.undeclare()
+            except zenoh.ZError:
+                pass
 
 
 @dataclass

@@ -125,6 +125,7 @@ class TeleopBridge:
         self._buttons = {"a": False, "b": False, "menu": False}
         self._presses: queue.Queue[str] = queue.Queue()  # rising edges, for _button_loop
         self._owner: str | None = None
+        self._had_control = False  # this session held the robot (its end is then news)
         self.commands_sent = 0
         self.tick_errors = 0  # ticks a failure left unanswered (the robot holds)
         self.status: RobotStatus | None = None
@@ -152,6 +153,13 @@ class TeleopBridge:
     def _on_status(self, st: RobotStatus, _k: str) -> None:
         self.status = st
         self._owner = st.owner
+        if self.session_id is None:
+            return
+        if st.owner == self.client_id:
+            self._had_control = True
+        elif self._had_control:  # taken back, or released by the supervisor
+            self._had_control = False
+            self._presses.put("control lost")
 
     def _on_vr(self, vr: VrInput, _k: str) -> None:
         with self._vr_cond:
@@ -188,6 +196,15 @@ class TeleopBridge:
             self.stop_session(Outcome.FAILURE)
         elif name == "menu" and self.session_id is not None:
             self._session_event(TeleopEvent.MARK, label="operator mark")
+        elif name == "control lost" and self.session_id is not None:
+            # A session whose control is gone is over (the supervisor took the robot back,
+            # or released it after the robot went offline mid-handover). Left open, the
+            # next handover's A stopped it instead of starting one, and that operator
+            # drove nothing (CI: a B lost in a router restart).
+            if self._owner != self.client_id:
+                log.warning("session %s lost control of %s to %s", self.session_id, self.rid,
+                            self._owner)  # fmt: skip
+                self.stop_session(Outcome.FAILURE, release=False)
 
     # ---------------------------------------------------------------- sessions
     def _control(self, action: ControlAction) -> ControlReply | None:
@@ -224,6 +241,7 @@ class TeleopBridge:
         )
 
     def start_session(self) -> str:
+        self._had_control = False
         self.session_id = f"{self.rid}-{uuid.uuid4().hex[:10]}"
         if self.s.claim_control:
             reply = self._control(ControlAction.CLAIM)
@@ -234,13 +252,16 @@ class TeleopBridge:
         log.info("session %s started by %s", self.session_id, self.session_operator)
         return self.session_id
 
-    def stop_session(self, outcome: Outcome) -> None:
+    def stop_session(self, outcome: Outcome, release: bool = True) -> None:
+        """End the session; `release` gives back the control it claimed (not when it has
+        none left to give)."""
         if self.session_id is None:
             return
         self._session_event(TeleopEvent.STOP, outcome=outcome)
         log.info("session %s stopped: %s", self.session_id, outcome)
         self.session_id = None
-        if self.s.release_on_stop and self.s.claim_control:
+        self._had_control = False
+        if release and self.s.release_on_stop and self.s.claim_control:
             self._control(ControlAction.RELEASE)
 
     def _now_stamp(self) -> int:
