@@ -124,6 +124,19 @@ def spawn(*args: str, ready: str | None = None, timeout: float = 30.0) -> subpro
     return proc
 
 
+def owner_within(status, want: str | None, timeout: float = 5.0) -> str | None:
+    """The robot's control owner, from a `latest` subscriber to its status, once it is
+    `want` (or whatever it is at the timeout)."""
+    end, owner = time.monotonic() + timeout, "unknown"
+    while time.monotonic() < end:
+        st = status.drain()
+        owner = st.owner if st is not None else "unknown"
+        if owner == want:
+            break
+        time.sleep(0.1)
+    return owner
+
+
 def queued(sub) -> list:
     """What a queue subscriber holds now. Never waits for a stream to go quiet: a robot's
     streams (joints, truth, a holding teleop bridge) do not."""

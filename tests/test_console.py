@@ -21,7 +21,7 @@ import schemas as s
 from schemas import keys
 from services.fabric import TypedSubscriber
 from services.robot_model import ToolIK
-from tests.conftest import ROOT, free_port, spawn, stop
+from tests.conftest import ROOT, free_port, owner_within, spawn, stop
 
 RID = "ghost-01"
 OPERATORS = {"alice": "alice-token-1", "bob": "bob-token-2"}
@@ -85,18 +85,6 @@ class ToolWatch:
 
     def close(self) -> None:
         self.joints.close()
-
-
-def owner_within(status: TypedSubscriber, want: str | None, timeout: float = 5.0) -> str | None:
-    """The robot's control owner once it is `want` (or whatever it is at the timeout)."""
-    end, owner = time.monotonic() + timeout, "unknown"
-    while time.monotonic() < end:
-        st = status.drain()
-        owner = st.owner if st is not None else "unknown"
-        if owner == want:
-            break
-        time.sleep(0.1)
-    return owner
 
 
 def _vr(b: Browser, position, engage=True, orientation=(1.0, 0.0, 0.0, 0.0), **kw) -> None:

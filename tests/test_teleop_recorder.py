@@ -28,7 +28,7 @@ from services.robot_model import RobotModel
 from services.teleop.scripted import ScriptedOperator
 from services.teleop.settings import TeleopSettings
 from sim_robot.judge import StageJudge
-from tests.conftest import ROOT, router_process, spawn, stop
+from tests.conftest import ROOT, owner_within, router_process, spawn, stop
 from tests.foxglove_walk import walk as foxglove_walk
 
 RID = "ghost-01"
@@ -294,26 +294,19 @@ def test_a_session_whose_control_is_taken_back_ends(router, session):
             for pressed in (True, False):
                 pub.put(s.VrInput(pose=pose, buttons=s.VrButtons(a=pressed), operator="tester"))
 
-        def owner_is(who: str | None, timeout: float = 10.0) -> bool:
-            end = time.monotonic() + timeout
-            while time.monotonic() < end:
-                st = status.recv(timeout=0.5)
-                if st is not None and st[0].owner == who:
-                    return True
-            return False
-
         press_a()
         got = events.recv(timeout=10.0)
         assert got is not None and got[0].event == s.TeleopEvent.START
         first = got[0].session_id
-        assert owner_is(f"teleop-{RID}")
+        assert owner_within(status, f"teleop-{RID}", 10.0) == f"teleop-{RID}"
         take = s.ControlRequest(action="preempt", client_id="supervisor", source="policy")
         assert query(session, keys.control(RID), take, s.ControlReply, timeout=5).ok
         got = events.recv(timeout=10.0)
         assert got is not None, "the session outlived its control"
         assert (got[0].event, got[0].session_id) == (s.TeleopEvent.STOP, first)
         assert got[0].outcome == s.Outcome.FAILURE
-        assert owner_is("supervisor", 3.0)  # it released nothing it no longer had
+        # it released nothing it no longer had
+        assert owner_within(status, "supervisor", 3.0) == "supervisor"
         free = s.ControlRequest(action="release", client_id="supervisor", source="policy")
         assert query(session, keys.control(RID), free, s.ControlReply, timeout=5).ok
         press_a()  # the next A starts a new session

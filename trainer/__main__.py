@@ -469,15 +469,12 @@ def table_cmd(
 
     files = sorted(evals.glob("*.json")) if evals.is_dir() else []
     results = [json.loads(f.read_text()) for f in files]
-    figure = None
+    png = out.parent / "results_ft.png"  # drawn anew from --ft-episode, else kept as it is
     if ft_episode is not None:
         from recorder.plot import plot_episode
 
-        png = out.parent / "results_ft.png"
         plot_episode(ft_episode, png)
-        figure = png.name
-    elif (out.parent / "results_ft.png").is_file():  # the figure an earlier run drew stays
-        figure = "results_ft.png"
+    figure = png.name if png.is_file() else None
     out.parent.mkdir(parents=True, exist_ok=True)
     chart = None
     full = [r for r in results if not r.get("from_stage")]
