@@ -6,6 +6,7 @@ import logging
 import signal
 import threading
 
+from deploy.children import die_outright_with_parent
 from services.fabric import ZenohSettings, declare_alive, open_session
 from services.fabric.cli import exit_within
 
@@ -14,6 +15,7 @@ log = logging.getLogger(__name__)
 
 def run_router(zenoh: ZenohSettings, router_id: str = "router") -> None:
     """Serve until SIGINT/SIGTERM, announcing alive/router/{router_id}."""
+    die_outright_with_parent()
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

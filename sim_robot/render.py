@@ -82,9 +82,14 @@ def _worker(conn, stream: str, xml: str, endpoint_cfg: dict, key: str, quality: 
             if jpeg is not None:
                 pub.put(CompressedImage.make(stamp_ns, f"{stream}_camera", jpeg))
             conn.send(("done", stamp_ns))
-    except (EOFError, KeyboardInterrupt):
+    except (EOFError, KeyboardInterrupt):  # EOF: the physics process is gone
         pass
     finally:
+        # nothing to save: a Zenoh close that hangs (the router going at the same moment,
+        # as when the command that started the stack is killed) must not keep this alive
+        from services.fabric.cli import exit_within
+
+        exit_within(5.0)
         pub.close()
         renderer.close()
         session.close()

@@ -40,7 +40,18 @@ def test_one_flywheel_round_turns_an_escalation_into_data_and_a_new_policy(check
     assert added["source_kind"] == "intervention" and added["scenario_seed"] == 2_000_000
     run = json.loads((out / "run" / "pnr_train.json").read_text())
     assert 2_000_000 in run["scenarios"]["trained"]  # its training scenes, for seed checks
-    assert "| 0 | 1/1 (100%) |" in proc.stdout
+    assert "| 0 | 1/1, 100% [" in proc.stdout
+    # RESULTS.md's section: the rounds and the plot, linked from the document's folder
+    doc = tmp_path / "docs" / "RESULTS.md"
+    table = subprocess.run(
+        [sys.executable, "-m", "trainer", "table", "--evals", str(tmp_path / "none"),
+         "--out", str(doc), "--flywheel", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert table.returncode == 0, table.stderr[-2000:]
+    text = doc.read_text()
+    assert "## The handover flywheel" in text and "| 0 | 1/1, 100% [" in text
+    assert "![The flywheel's rounds](../fw/flywheel.png)" in text
 
     again = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-2000:]
@@ -72,3 +83,29 @@ def test_a_fine_tune_killed_midway_goes_on_to_its_planned_step(checkpoint, tmp_p
     done = finetune(req, ds, run, plan, echo=lambda _: None)
     assert done["from_step"] == start and done["to_step"] == mid + 5 == last_step(run)
     assert done["train_s"] > halfway > 0  # both parts of the fine-tune, lerobot's step times
+
+
+@pytest.mark.timeout(600)
+def test_a_flywheel_can_start_from_an_exported_model(checkpoint, tmp_path):
+    """models/ftact has weights but no optimizer: round 0's fine-tune starts a run from it
+    (its scenes and steps kept as the parent's), and from then on the run is the policy."""
+    from trainer.export import export_checkpoint
+    from trainer.flywheel import FlywheelRequest, finetune, policy_of, prepare
+    from trainer.train import last_step
+
+    exported = tmp_path / "models" / "ftact"
+    export_checkpoint(checkpoint, exported)
+    req = FlywheelRequest(exported, checkpoint.parents[3] / "ds", tmp_path / "fw", finetune_steps=3)
+    ds, run = prepare(req)
+    assert not run.exists() and policy_of(req, run) == exported  # policy 0 is the export
+    plan = tmp_path / "fw" / "round_0" / "finetune.json"
+    done = finetune(req, ds, run, plan, echo=lambda _: None)
+    assert done["from_step"] == 0 and done["to_step"] == 3 == last_step(run)
+    assert policy_of(req, run) == run / "checkpoints" / "last" / "pretrained_model"
+    rec = json.loads((run / "pnr_train.json").read_text())
+    assert rec["init_from"]["checkpoint"] == str(exported.resolve())
+    parent = json.loads((exported / "pnr_train.json").read_text())
+    assert rec["init_from"]["step"] == parent["step"]
+
+    with pytest.raises(Exception, match="neither in a `trainer train` run nor an exported"):
+        prepare(FlywheelRequest(tmp_path / "nothing", ds, tmp_path / "fw2"))

@@ -43,6 +43,13 @@ def _cmdline(p: psutil.Process) -> str:
         return ""  # gone meanwhile
 
 
+def _status(p: psutil.Process) -> str:
+    try:
+        return p.status()
+    except psutil.Error:
+        return "gone"
+
+
 @pytest.mark.parametrize(
     "what",
     ["deploy up", "deploy demo", "recorder collect", "trainer eval"],
@@ -70,7 +77,8 @@ def test_sigkill_leaves_no_child_behind(what, tmp_path, checkpoint):
         # each child stops within its hard exit (the recorder's is 20 s after the SIGTERM,
         # which closing its files may need on a loaded machine): only a hung one stays
         _, alive = psutil.wait_procs(tree, timeout=60)
-        assert not alive, [p.cmdline() for p in alive]
+        alive = [p for p in alive if _status(p) not in ("zombie", "gone")]  # exited: init reaps
+        assert not alive, [f"{_status(p)} {_cmdline(p)}" for p in alive]
     finally:
         for p in tree:  # never leave them to the next test
             try:
@@ -108,3 +116,21 @@ def test_an_eval_that_fails_after_its_stack_started_stops_it(tmp_path, checkpoin
     assert "sim_robot" in started and "services.policy_server" in started, started
     _, alive = psutil.wait_procs(list(seen.values()), timeout=30)
     assert not alive, [_cmdline(p) for p in alive]
+
+
+PEEK = (
+    "import ctypes, signal; from deploy.children import PR_GET_PDEATHSIG, _libc, "
+    "die_outright_with_parent; die_outright_with_parent(); v = ctypes.c_int(0); "
+    "_libc.prctl(PR_GET_PDEATHSIG, ctypes.byref(v), 0, 0, 0); print(v.value)"
+)
+
+
+def test_a_child_with_nothing_to_save_dies_outright_with_its_parent():
+    """The router turns the SIGTERM it was started with into SIGKILL; run by hand it keeps
+    no death signal at all (closing the terminal must not kill a router someone started)."""
+    from deploy import children
+
+    proc = children.popen([sys.executable, "-c", PEEK], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    assert proc.communicate(timeout=60)[0].strip() == str(int(signal.SIGKILL))
+    by_hand = subprocess.run([sys.executable, "-c", PEEK], cwd=ROOT, capture_output=True, text=True)
+    assert by_hand.stdout.strip() == "0", by_hand.stderr

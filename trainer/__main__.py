@@ -309,8 +309,10 @@ def eval_cmd(
 
 @app.command("flywheel")
 def flywheel_cmd(
-    checkpoint: Annotated[Path, typer.Option(help="Policy 0: a pretrained_model folder.")],
-    dataset: Annotated[Path, typer.Option(help="The dataset its run trained on.")],
+    checkpoint: Annotated[
+        Path, typer.Option(help="Policy 0: a run's pretrained_model folder, or models/ftact.")
+    ],
+    dataset: Annotated[Path, typer.Option(help="The data to fine-tune on with the interventions.")],
     out: Annotated[Path, typer.Option(help="Flywheel folder (its dataset, run, rounds).")] = Path(
         "runs/flywheel"
     ),
@@ -329,7 +331,7 @@ def flywheel_cmd(
     """Recoveries through the supervisor, the operator's interventions into the data,
     fine-tune, evaluate; round after round (resumable: the same command goes on)."""
     from services.fabric import QueryError
-    from trainer.flywheel import FlywheelError, FlywheelRequest, run_flywheel
+    from trainer.flywheel import FlywheelError, FlywheelRequest, rounds_markdown, run_flywheel
 
     if not (checkpoint / "config.json").is_file():
         raise typer.BadParameter(f"no checkpoint at {checkpoint} (config.json missing)")
@@ -361,15 +363,7 @@ def flywheel_cmd(
     except (FlywheelError, RuntimeError, QueryError) as err:
         typer.echo(f"trainer flywheel: {err}; run the same command to go on", err=True)
         raise typer.Exit(1) from None
-    typer.echo("| round | handed over | autonomous | interventions | frames added | eval after |")
-    typer.echo("|---|---|---|---|---|---|")
-    for r in records:
-        h, e = r["handover"], r["eval_after"]
-        typer.echo(
-            f"| {r['round']} | {h['k']}/{h['n']} ({100 * h['rate']:.0f}%) | "
-            f"{r['autonomous_success']['k']}/{h['n']} | {r['interventions']} | "
-            f"{r['added']['frames']} | {100 * e['rate']:.0f}% of {e['trials']} |"
-        )
+    typer.echo(rounds_markdown(records))
     typer.echo(f"plot: {out / 'flywheel.png'}")
 
 
@@ -463,6 +457,10 @@ def table_cmd(
     discussion: Annotated[
         Path | None, typer.Option(help="Markdown to include after the tables (the analysis).")
     ] = None,
+    flywheel: Annotated[
+        Path | None,
+        typer.Option(help="A flywheel folder (rounds.jsonl, flywheel.png) beside --out."),
+    ] = None,
 ) -> None:
     """Regenerate docs/RESULTS.md from stored eval JSONs (Table I, F/T plot, provenance)."""
     from trainer.report import results_markdown
@@ -483,7 +481,16 @@ def table_cmd(
 
         chart = plot_table(full, out.parent / "results_table.png").name
     text = discussion.read_text() if discussion is not None else None
-    out.write_text(results_markdown(results, figure=figure, discussion=text, chart=chart))
+    rounds = None
+    if flywheel is not None:
+        from trainer.flywheel import flywheel_section
+
+        if not (flywheel / "rounds.jsonl").is_file():
+            raise typer.BadParameter(f"no flywheel rounds at {flywheel / 'rounds.jsonl'}")
+        rounds = flywheel_section(flywheel, out.parent)
+    out.write_text(
+        results_markdown(results, figure=figure, discussion=text, chart=chart, flywheel=rounds)
+    )
     typer.echo(f"{out}: {len(results)} evaluations")
 
 

@@ -9,7 +9,10 @@ Round r (0, 1, ...) with policy r:
    recorder marks a session that starts inside a recovery `source: intervention`) are
    converted into the flywheel's own copy of the dataset;
 3. fine-tune: the run goes on from policy r's checkpoint (lerobot resume: optimizer
-   and step carry on) for `finetune_steps` on the grown dataset -> policy r+1;
+   and step carry on) for `finetune_steps` on the grown dataset -> policy r+1. Policy 0
+   may also be an exported model (models/ftact: weights, no optimizer): round 0's
+   fine-tune then starts the flywheel's run from it (`--init-from`) and the later rounds
+   resume that run;
 4. evaluate policy r+1 on the fixed evaluation seeds (round 0 also evaluates policy 0).
 `rounds.jsonl` gets one line per round: handover rate of policy r with its Wilson
 interval, the recoveries' outcomes, frames and episodes added, training time, the
@@ -37,7 +40,7 @@ from trainer.stats import wilson
 
 @dataclass
 class FlywheelRequest:
-    checkpoint: Path  # policy 0: a pretrained_model folder of a `trainer train` run
+    checkpoint: Path  # policy 0: a pretrained_model folder of a `trainer train` run, or exported
     dataset: Path  # the dataset that run trained on (the interventions join a copy)
     out: Path
     rounds: int = 3
@@ -83,15 +86,22 @@ def _append(path: Path, row: dict) -> None:
 
 
 def prepare(req: FlywheelRequest) -> tuple[Path, Path]:
-    """The flywheel's dataset and run folders: copies of the base ones, made once."""
+    """The flywheel's dataset and run folders: copies of the base ones, made once. From an
+    exported model the run folder is left for round 0's fine-tune to start."""
+    from trainer.report import training_record
+
     ds, run = req.out / "dataset", req.out / "run"
     src_run = req.checkpoint.resolve().parents[2]  # RUN/checkpoints/STEP/pretrained_model
-    if not (src_run / "pnr_train.json").is_file():
-        raise FlywheelError(f"{req.checkpoint} is not in a `trainer train` run (no pnr_train.json)")
+    in_run = (src_run / "pnr_train.json").is_file()
+    if not in_run and not training_record(str(req.checkpoint.resolve())):
+        raise FlywheelError(
+            f"{req.checkpoint} is neither in a `trainer train` run nor an exported model "
+            "(no pnr_train.json)"
+        )
     if not ds.exists():
         shutil.copytree(req.dataset, ds.with_name("dataset.tmp"), dirs_exist_ok=True)
         os.replace(ds.with_name("dataset.tmp"), ds)
-    if not run.exists():
+    if in_run and not run.exists():
         tmp = run.with_name("run.tmp")
         step_dir = req.checkpoint.resolve().parent
         (tmp / "checkpoints").mkdir(parents=True, exist_ok=True)
@@ -119,6 +129,14 @@ def _retarget(copy: Path, run: Path, ds: Path) -> None:
 
 def checkpoint_of(run: Path) -> Path:
     return run / "checkpoints" / "last" / "pretrained_model"
+
+
+def policy_of(req: FlywheelRequest, run: Path) -> Path:
+    """The current policy: the run's newest checkpoint, or policy 0 (an exported model)
+    while round 0's fine-tune has not yet written one."""
+    from trainer.train import last_step
+
+    return checkpoint_of(run) if last_step(run) > 0 else req.checkpoint
 
 
 # ---------------------------------------------------------------- 1. recoveries
@@ -283,9 +301,15 @@ def finetune(
 ) -> dict:
     """Round r's fine-tune, to the step planned when it first started: one killed midway
     goes on from its last checkpoint to the same step, not `finetune_steps` beyond it."""
+    from trainer.report import training_record
     from trainer.train import TrainRequest, last_step, train
 
-    rec = json.loads((run / "pnr_train.json").read_text())
+    started = last_step(run) > 0  # else policy 0 is an exported model and no run exists yet
+    rec = (
+        json.loads((run / "pnr_train.json").read_text())
+        if started
+        else training_record(str(req.checkpoint.resolve()))
+    )
     if plan_file.is_file():
         plan = json.loads(plan_file.read_text())
     else:
@@ -293,13 +317,15 @@ def finetune(
         plan = {
             "from_step": start,
             "to_step": start + req.finetune_steps,
-            "train_s_before": rec.get("train_s", 0.0),  # lerobot's step time, all tries
+            "train_s_before": rec.get("train_s", 0.0) if started else 0.0,  # all tries
         }
         plan_file.parent.mkdir(parents=True, exist_ok=True)
         plan_file.write_text(json.dumps(plan))
     t0 = time.monotonic()
     if last_step(run) < plan["to_step"]:
-        log = (run / "flywheel_train.log").open("a")
+        if not started:  # (a start killed before its first checkpoint left nothing to keep)
+            shutil.rmtree(run, ignore_errors=True)
+        log = (plan_file.parent / "train.log").open("a")  # lerobot's output, this round's
         with log:
             train(
                 TrainRequest(
@@ -307,7 +333,8 @@ def finetune(
                     variant=rec["variant"],
                     preset=rec["preset"],
                     out=run,
-                    resume=True,
+                    resume=started,
+                    init_from=None if started else req.checkpoint.resolve(),
                     steps=plan["to_step"],
                 ),
                 echo=lambda line: log.write(line + "\n"),
@@ -364,12 +391,12 @@ def run_flywheel(req: FlywheelRequest, echo: Callable[[str], None] = print) -> l
     ds, run = prepare(req)
     records_file = req.out / "rounds.jsonl"
     records = {r["round"]: r for r in _jsonl(records_file)}
-    base_eval = evaluate_policy(req, checkpoint_of(run), req.out / "round_0" / "eval_before.json")
+    base_eval = evaluate_policy(req, policy_of(req, run), req.out / "round_0" / "eval_before.json")
     for r in range(req.rounds):
         if r in records:
             continue
         echo(f"round {r}: {req.recoveries} recoveries with policy {r}")
-        ckpt = checkpoint_of(run)
+        ckpt = policy_of(req, run)
         rows = run_recoveries(req, r, ckpt, echo)
         escalated = sum(row["escalated"] for row in rows)
         autonomous = sum(row["state"] == "succeeded" for row in rows)
@@ -407,6 +434,52 @@ def run_flywheel(req: FlywheelRequest, echo: Callable[[str], None] = print) -> l
     out = [records[r] for r in sorted(records)]
     plot(out, req.out / "flywheel.png")
     return out
+
+
+def _pct(stat: dict) -> str:
+    lo, hi = stat["ci95"]
+    return f"{100 * stat['rate']:.0f}% [{100 * lo:.0f}-{100 * hi:.0f}]"
+
+
+def rounds_markdown(records: list[dict]) -> str:
+    """The rounds as a markdown table (the CLI's summary and RESULTS.md's section)."""
+    lines = [
+        "| round | handed over | autonomous | resolved by operator | escalated at pick / "
+        "press / place | interventions learnt | frames added | fine-tune (steps, train s) "
+        "| evaluation after |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in records:
+        h, a, t, e = r["handover"], r["autonomous_success"], r["trained"], r["eval_after"]
+        stages = " / ".join(str(r["escalation_stages"][st]) for st in ("pick", "press", "place"))
+        lines.append(
+            f"| {r['round']} | {h['k']}/{h['n']}, {_pct(h)} | {a['k']}/{a['n']} | "
+            f"{r['resolved_by_operator']} | {stages} | {r['interventions']} | "
+            f"{r['added']['frames']} | {t['from_step']}->{t['to_step']}, {t['train_s']:.0f} | "
+            f"{_pct(e)} of {e['trials']} |"
+        )
+    if records and records[0].get("eval_before"):
+        first, last = records[0], records[-1]
+        lines += [
+            "",
+            f"Before round 0 the same evaluation gave policy 0 {_pct(first['eval_before'])}. "
+            f"Evaluation seeds {first['eval_seeds'][0]}-{first['eval_seeds'][1]}, the whole "
+            "task, every round on the same ones; recoveries on the flywheel's own block of "
+            f"scenes from seed {FLYWHEEL_SEEDS.start}. Last checkpoint: "
+            f"`{last['checkpoint_after']}`.",
+        ]
+    return "\n".join(lines)
+
+
+def flywheel_section(folder: Path, doc_dir: Path) -> str:
+    """RESULTS.md's flywheel section from a flywheel folder (its rounds and plot)."""
+    records = sorted(_jsonl(folder / "rounds.jsonl"), key=lambda r: r["round"])
+    png = folder / "flywheel.png"
+    rel = os.path.relpath(png, doc_dir)
+    parts = ["## The handover flywheel", "", rounds_markdown(records)]
+    if png.is_file():
+        parts += ["", f"![The flywheel's rounds]({rel})"]
+    return "\n".join(parts)
 
 
 def plot(records: list[dict], png: Path) -> Path:

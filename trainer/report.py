@@ -232,6 +232,7 @@ def results_markdown(
     figure: str | None,
     discussion: str | None = None,
     chart: str | None = None,
+    flywheel: str | None = None,
 ) -> str:
     full = [ev for ev in evals if not ev.get("from_stage")]
     parts = [
@@ -263,6 +264,8 @@ def results_markdown(
         ]
         for a, b in paired(part):
             parts += ["", f"{a['split'].capitalize()} bottles, paired:", "", compare(a, b)]
+    if flywheel:
+        parts += ["", flywheel.strip()]
     if discussion:
         parts += ["", discussion.strip()]
     if evals:
