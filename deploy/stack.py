@@ -124,15 +124,20 @@ def teleop_service(rid: str, scripted: bool = False) -> Service:
 
 
 def policy_service(
-    checkpoint_roots: list[str] | None = None, torch_threads: int | None = None
+    checkpoint_roots: list[str] | None = None,
+    torch_threads: int | None = None,
+    wrench_input: str = "live",
 ) -> Service:
     """The policy server; `checkpoint_roots` narrows the folders it may load from,
-    `torch_threads` sets its CPU threads per inference (default: the server's)."""
+    `torch_threads` sets its CPU threads per inference (default: the server's),
+    `wrench_input` mean gives FTACT its training data's mean wrench (an ablation)."""
     env = {}
     if checkpoint_roots is not None:
         env["PNR_POLICY_CHECKPOINT_ROOTS"] = json.dumps(checkpoint_roots)
     if torch_threads is not None:
         env["PNR_POLICY_TORCH_THREADS"] = str(torch_threads)
+    if wrench_input != "live":
+        env["PNR_POLICY_WRENCH_INPUT"] = wrench_input
     return Service("policy_server", "services.policy_server", env=env)
 
 

@@ -186,6 +186,33 @@ def test_the_loaded_policy_acts_as_stock_lerobot_does(checkpoint):
         np.testing.assert_allclose(chunk, want, rtol=0, atol=1e-5 * max(1.0, np.abs(want).max()))
 
 
+def test_the_mean_wrench_ablation_feeds_the_training_mean_and_nothing_else(checkpoint):
+    """wrench_input=mean (trainer eval --wrench mean): whatever the robot feels, FTACT reads
+    its data's mean wrench, which the normalizer turns into zeros; joints and images pass."""
+    import pytest
+    import torch
+
+    from services.policy_server.checkpoint import LoadedPolicy
+    from services.policy_server.settings import PolicyServerSettings
+
+    live, ablated = LoadedPolicy(checkpoint, "cpu"), LoadedPolicy(checkpoint, "cpu", "mean")
+    rng = np.random.default_rng(1)
+    a, b = _random_observation(rng, live.cameras), _random_observation(rng, live.cameras)
+    b.joints, b.images = a.joints, a.images  # the same but for the wrench
+    x, y = live.pre(live.batch(a)), ablated.pre(ablated.batch(a))
+    assert not torch.allclose(x["observation.state"][..., 10:], y["observation.state"][..., 10:])
+    torch.testing.assert_close(x["observation.state"][..., :10], y["observation.state"][..., :10])
+    torch.testing.assert_close(
+        y["observation.state"][..., 10:], torch.zeros_like(y["observation.state"][..., 10:]),
+        atol=1e-5, rtol=0,
+    )  # fmt: skip
+    np.testing.assert_array_equal(ablated.infer(a)[0], ablated.infer(b)[0])  # wrench ignored
+    assert not np.array_equal(live.infer(a)[0], live.infer(b)[0])
+    assert PolicyServerSettings(wrench_input="mean").wrench_input == "mean"
+    with pytest.raises(ValueError):
+        PolicyServerSettings(wrench_input="zero")
+
+
 def _random_observation(rng, cameras):
     """Noise images (as JPEG, as the robot sends them) and random joints and wrench."""
     import cv2

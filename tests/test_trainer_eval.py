@@ -53,6 +53,8 @@ def test_eval_compare_and_table(checkpoint, tmp_path):
             str(checkpoint),
             "--workers",
             "2",
+            "--wrench",  # the checkpoint's closed-loop ablation; --compare reads the live one
+            "mean",
         ],
         cwd=ROOT,
         capture_output=True,
@@ -65,6 +67,11 @@ def test_eval_compare_and_table(checkpoint, tmp_path):
     assert [t["seed"] for t in result["trials"]] == [5, 6]  # seed order, whichever robot
     assert {t["robot"] for t in result["trials"]} == {"ghost-01-w1", "ghost-01-w2"}
     assert result["workers"] == 2
+    assert result["wrench_input"] == "mean"
+    live = json.loads(out.with_name("tiny_compare.json").read_text())
+    assert live["wrench_input"] == "live" and [t["seed"] for t in live["trials"]] == [5, 6]
+    logs = "".join(f.read_text() for f in (out.parent / "eval_logs").glob("policy_server*"))
+    assert logs.count("reads its training data's mean wrench") == 1, logs[-2000:]
     for t in result["trials"]:
         assert t["sim_s"] >= 2.9 and not t["success"]  # a 20-step policy does not pick
         assert set(t["stages"]) == {"pick", "press", "place"}
@@ -83,7 +90,8 @@ def test_eval_compare_and_table(checkpoint, tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     text = md.read_text()
-    assert text.count("| FTACT (tiny) | trained | 2 |") == 2
+    assert text.count("| FTACT (tiny) | trained | 2 |") == 1
+    assert text.count("| FTACT (tiny, mean wrench) | trained | 2 |") == 1
     assert "![Table I](results_table.png)" in text
     assert (tmp_path / "results_table.png").stat().st_size > 5000  # a drawn chart
     assert result["training"]["variant"] == "ftact" and result["training"]["step"] > 0

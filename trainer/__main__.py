@@ -121,6 +121,7 @@ def _eval_one(
     resume: bool,
     from_stage: str | None = None,
     variation: str = "store",
+    wrench_input: str = "live",
 ) -> dict:
     """One checkpoint's evaluation; each finished trial goes to a journal next to out
     first, so an interrupted run can go on with --resume."""
@@ -140,6 +141,7 @@ def _eval_one(
         workers=workers,
         from_stage=from_stage,
         variation=variation,
+        wrench_input=wrench_input,
     )
     with Progress(transient=True) as bar:
         task = bar.add_task(f"{checkpoint.name} {split}", total=trials)
@@ -213,6 +215,14 @@ def eval_cmd(
     variation: Annotated[
         str, typer.Option(help="store (scenes vary as in a store) or none (nominal scenes).")
     ] = "store",
+    wrench: Annotated[
+        str,
+        typer.Option(
+            help="live, or mean: --checkpoint (FTACT) reads its training data's mean wrench "
+            "instead of the robot's, the closed-loop ablation of force feedback; --compare "
+            "always reads the live one, so --compare with the same checkpoint pairs the two."
+        ),
+    ] = "live",
     allow_training_seeds: Annotated[
         bool,
         typer.Option(
@@ -249,6 +259,10 @@ def eval_cmd(
         raise typer.BadParameter("--from-stage must be press or place")
     if variation not in ("store", "none"):
         raise typer.BadParameter("--variation must be store or none")
+    if wrench not in ("live", "mean"):
+        raise typer.BadParameter("--wrench must be live or mean")
+    if wrench != "live" and connect is not None:
+        raise typer.BadParameter("--wrench mean needs a stack of its own (no --connect)")
     for ck in (checkpoint, compare):
         if ck is not None and not (ck / "config.json").is_file():
             raise typer.BadParameter(f"no checkpoint at {ck} (config.json missing)")
@@ -262,6 +276,8 @@ def eval_cmd(
         stem += f"_from-{from_stage}"
     if variation != "store":
         stem += f"_var-{variation}"
+    if wrench != "live":
+        stem += f"_wrench-{wrench}"
     out = out or Path("runs/evals") / f"{stem}.json"
     runs = [(checkpoint, out)]
     if compare is not None:
@@ -280,8 +296,9 @@ def eval_cmd(
                 resume,
                 from_stage,
                 variation,
+                wrench if i == 0 else "live",  # --compare: as it is
             )
-            for ck, path in runs
+            for i, (ck, path) in enumerate(runs)
         ]
     except KeyboardInterrupt:
         typer.echo(

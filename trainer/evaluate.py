@@ -81,6 +81,9 @@ class EvalRequest:
     # whose inferences run at the same time (on 2 cores, 2 workers: one thread each,
     # 0.22 against 0.30 CPU s a chunk with two; the chunk is bit for bit the same)
     policy_threads: int | None = None
+    # live: the robot's wrench; mean: FTACT reads its training data's mean wrench instead,
+    # the closed-loop ablation of force feedback (policy server's wrench_input)
+    wrench_input: str = "live"
 
     def robot_ids(self) -> list[str]:
         if self.workers == 1:
@@ -352,6 +355,8 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
         raise ValueError("workers must be >= 1")
     if req.connect is not None and req.workers != 1:
         raise ValueError("workers > 1 needs its own stack (no --connect)")
+    if req.connect is not None and req.wrench_input != "live":
+        raise ValueError("a wrench ablation needs its own stack (no --connect)")
     log_dir = req.log_dir or Path("runs/eval_logs")
     log_dir.mkdir(parents=True, exist_ok=True)
     endpoint = req.connect or f"tcp/127.0.0.1:{free_port()}"
@@ -367,7 +372,7 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
                                         lockstep_images=req.lockstep_images))  # fmt: skip
             if req.from_stage:  # the lead-in's VR path: a teleop bridge per robot
                 services.append(teleop_service(rid))
-        services.append(policy_service([str(ckpt_dir)], torch_threads=threads))
+        services.append(policy_service([str(ckpt_dir)], threads, req.wrench_input))
     launcher = Launcher(services, log_dir, env=stack_env(services, endpoint), restart=False,
                         on_event=lambda name, text: log.debug("%s: %s", name, text))  # fmt: skip
     z = None
@@ -401,6 +406,7 @@ def evaluate(req: EvalRequest, progress=None, done: dict[int, dict] | None = Non
         "variation": req.variation,
         "workers": req.workers,
         "lockstep_images": req.lockstep_images,
+        "wrench_input": req.wrench_input,
         "policy_threads": threads if req.connect is None else None,
         "trials_resumed": sum(t["seed"] in (done or {}) for t in trials),
         "summary": summarize(trials),

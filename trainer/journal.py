@@ -113,6 +113,8 @@ def run_evaluation(req, out: Path, resume: bool, on_start=None, on_trial=None) -
         "from_stage": req.from_stage,
         "variation": req.variation,
     }
+    if req.wrench_input != "live":  # (journals from before the ablation have no such key)
+        conditions["wrench_input"] = req.wrench_input
     journal = TrialJournal(journal_path(out), conditions)
     done = journal.open(resume)
     if resume:

@@ -48,12 +48,14 @@ def record_of(ev: dict) -> dict:
     return ev.get("training") or training_record(ev["checkpoint"])
 
 
-def policy_name(ev: dict) -> str:
-    """Variant and preset from the training record, else the folder name."""
+def policy_name(ev: dict, ablation: bool = True) -> str:
+    """Variant and preset from the training record, else the folder name; `ablation`:
+    with the evaluation's wrench ablation, if any (the checkpoint is the same)."""
     rec = record_of(ev)
+    suffix = ", mean wrench" if ablation and ev.get("wrench_input", "live") != "live" else ""
     if rec:
-        return f"{rec['variant'].upper()} ({rec['preset']})"
-    return Path(ev["checkpoint"]).name
+        return f"{rec['variant'].upper()} ({rec['preset']}{suffix})"
+    return Path(ev["checkpoint"]).name + suffix
 
 
 def _cell(stat: dict) -> str:
@@ -196,7 +198,8 @@ def training_table(evals: list[dict]) -> str:
         seen.add(ev["checkpoint"])
         rec = record_of(ev)
         if not rec:
-            lines.append(f"| {policy_name(ev)} | `{shown(ev['checkpoint'])}` | - | - | - | - | - |")
+            name = policy_name(ev, ablation=False)
+            lines.append(f"| {name} | `{shown(ev['checkpoint'])}` | - | - | - | - | - |")
             continue
         train_s, wall_s = rec.get("train_s"), rec.get("wall_s")
         times = " / ".join(f"{s / 3600:.1f} h" for s in (train_s, wall_s) if s) or "-"
@@ -211,7 +214,7 @@ def training_table(evals: list[dict]) -> str:
         if rec.get("failed_episodes_left_out"):
             episodes += f" ({rec['failed_episodes_left_out']} failed left out)"
         lines.append(
-            f"| {policy_name(ev)} | `{shown(ev['checkpoint'])}` "
+            f"| {policy_name(ev, ablation=False)} | `{shown(ev['checkpoint'])}` "
             f"| `{shown(rec.get('dataset', '-'))}` "
             f"({rec.get('layout', '-')}, {'x'.join(map(str, rec.get('image_size', [])))}) | "
             f"{episodes} / {rec.get('frames', '-')} | {steps} | "
@@ -286,12 +289,15 @@ def paired(evals: list[dict]) -> list[tuple[dict, dict]]:
     variants = [record_of(ev).get("variant") for ev in evals]
     seeds = [[t["seed"] for t in ev["trials"]] for ev in evals]
     same = ("split", "from_stage", "variation")
+    live = [ev.get("wrench_input", "live") == "live" for ev in evals]
     return [
         (a, b)
         for i, a in enumerate(evals)
         for j, b in enumerate(evals)
         if variants[i] == "ftact"
         and variants[j] == "act"
+        and live[i]
+        and live[j]
         and all(a.get(k) == b.get(k) for k in same)
         and seeds[i] == seeds[j]
     ]

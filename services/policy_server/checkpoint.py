@@ -93,7 +93,7 @@ def check_pipelines(path: Path) -> None:
 class LoadedPolicy:
     """Checkpoint + its lerobot processors; `infer` returns an unnormalized chunk (n, 10)."""
 
-    def __init__(self, path: Path, device: str | None = None):
+    def __init__(self, path: Path, device: str | None = None, wrench_input: str = "live"):
         import torch
         from lerobot.policies.act.modeling_act import ACTPolicy
         from lerobot.policies.factory import make_pre_post_processors
@@ -139,14 +139,30 @@ class LoadedPolicy:
             for key, f in feats.items()
             if key.startswith("observation.images.")
         }
+        self.wrench_input = wrench_input
+        self.mean_wrench = self._mean_wrench() if wrench_input == "mean" else None
         self.chunk_size = self.policy.config.chunk_size
         self.task = DEFAULT_TASK  # what the dataset was recorded with (ACT ignores it)
         self._decoded: dict[str, tuple[bytes, np.ndarray]] = {}
 
+    def _mean_wrench(self) -> tuple[list[float], list[float]]:
+        """(force, torque): the training data's mean wrench, from the normalizer's stats."""
+        if self.layout == "act":
+            raise CheckpointError(f"{self.path}: an ACT policy reads no wrench to replace")
+        key = "observation.environment_state" if self.layout == "ftact_env" else "observation.state"
+        for step in self.pre.steps:
+            stats = getattr(step, "stats", None) or {}
+            if key in stats and "mean" in stats[key]:
+                mean = [float(v) for v in self.torch.as_tensor(stats[key]["mean"]).flatten()]
+                w = mean[-6:]  # the wrench is the last 6 of either vector
+                return w[:3], w[3:]
+        raise CheckpointError(f"{self.path}: no mean of {key} in its preprocessor")
+
     def batch(self, obs: Observation) -> dict:
         """The observation dict lerobot's preprocessor expects (unbatched tensors)."""
         torch = self.torch
-        state, env = state_vector(self.layout, obs.joints, obs.force, obs.torque)
+        force, torque = self.mean_wrench or (obs.force, obs.torque)
+        state, env = state_vector(self.layout, obs.joints, force, torque)
         out = {"observation.state": torch.from_numpy(state), "task": self.task}
         if env is not None:
             out["observation.environment_state"] = torch.from_numpy(env)

@@ -53,9 +53,16 @@ class PolicyServer:
             raise CheckpointError(f"no checkpoint folder at {path}")
         cached = self.policies.get(path)
         if cached is None or cached.stamp != stamp(path):
-            self.policies[path] = LoadedPolicy(path, self.s.device)
+            self.policies[path] = LoadedPolicy(path, self.s.device, self.s.wrench_input)
             gc_pauses.freeze()  # the model's objects, likewise
             log.info("loaded %s (sha256 %s)", path, self.policies[path].sha256[:12])
+            if self.s.wrench_input != "live":
+                log.warning(
+                    "%s reads its training data's mean wrench, not the robot's "
+                    "(wrench_input=%s: an ablation)",
+                    path,
+                    self.s.wrench_input,
+                )
         return self.policies[path]
 
     def handle(self, req: PolicyRunRequest) -> PolicyRunReply:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
@@ -40,6 +42,12 @@ class PolicyServerSettings(ProcessSettings):
         0.6, gt=0, description="first action this far from the robot: invalid"
     )
     limit_margin: float = Field(0.05, ge=0, description="allowed excess over joint limits")
+    wrench_input: Literal["live", "mean"] = Field(
+        "live",
+        description="what an FTACT policy reads as its wrist wrench: live, the robot's; mean, "
+        "its training data's mean wrench in every observation (an ablation: the same policy "
+        "without force feedback, everything else as it is)",
+    )
     description_timeout_s: float = Field(
         30.0, gt=0, description="how long a start waits for the robot's description"
     )

@@ -197,6 +197,7 @@ class ScriptedOperator:
             yield from self._move(hand, [c[0], c[1], TABLE_Z + 0.20], yaw, 1.0 * sp)
             yield from self._hold(hand, 0.3)
             if not self._held(self.truth()):
+                log.info("pick failed: the bottle is not in the hand after the grasp")
                 return Outcome.FAILURE
             if stop_at == "press":
                 return Outcome.SUCCESS
@@ -217,7 +218,8 @@ class ScriptedOperator:
                 z -= 0.002
                 yield from self._move(hand, [px, 0.0, z], 0.0, 0.04)
             else:
-                return Outcome.FAILURE  # 10 cm down and nothing touched
+                log.info("press failed: 10 cm down and the bottle met no table")
+                return Outcome.FAILURE
             turned = PressFeel()
             for i in range(80):  # press: lower and lean in until the bottle has turned
                 if i >= 4 and turned.update(self.feel.delta()):
@@ -232,8 +234,11 @@ class ScriptedOperator:
                 px = min(px + 0.001, edge - 0.014)  # lean in: short bottles stick
                 yield from self._move(hand, [px, 0.0, z], 0.0, 0.08)
             yield from self._hold(hand, 0.3)
-            failed = self._bottle(self.truth()).tilt_deg > 20.0 or not self._held(self.truth())
+            after = self.truth()
+            failed = self._bottle(after).tilt_deg > 20.0 or not self._held(after)
             if failed and style.mistake != "shallow":  # shallow goes on to place it anyway
+                log.info("press failed: tilt %.0f deg after it, held %s",
+                         self._bottle(after).tilt_deg, self._held(after))  # fmt: skip
                 return Outcome.FAILURE
             if stop_at == "place":
                 return Outcome.SUCCESS
@@ -259,7 +264,10 @@ class ScriptedOperator:
             yield from self._move(hand, [x, y, TABLE_Z + kind.height / 2 + 0.25], 0.0, 1.2 * sp)
             yield from self._hold(hand, 2.2)
             b = self._bottle(self.truth())
-            return Outcome.SUCCESS if b.tilt_deg <= PLACE_TILT else Outcome.FAILURE
+            if b.tilt_deg > PLACE_TILT:
+                log.info("place failed: the bottle stands at %.0f deg", b.tilt_deg)
+                return Outcome.FAILURE
+            return Outcome.SUCCESS
         return Outcome.FAILURE
 
     # ------------------------------------------------------------------ driving
@@ -446,6 +454,9 @@ class ScriptedOperator:
             start = "place" if bottle.tilt_deg < 15 else "press"
         else:
             start = "pick"
+        log.info("taking over at %s: bottle at %s, tilt %.0f deg, %s", start,
+                 np.round(bottle.position, 3).tolist(), bottle.tilt_deg,
+                 "in the hand" if start != "pick" else "not held")  # fmt: skip
         style = Style.draw(self.rng)
         order = ("pick", "press", "place")
         back = self.s.handback_at
