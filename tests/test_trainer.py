@@ -193,7 +193,14 @@ def test_sigterm_stops_lerobot_train_too(ftact_dataset, tmp_path):
     children = psutil.Process(proc.pid).children(recursive=True)
     assert any("lerobot_train" in " ".join(c.cmdline()) for c in children)
     proc.send_signal(signal.SIGTERM)
-    rc = proc.wait(60)
+    try:
+        rc = proc.wait(60)
+    except subprocess.TimeoutExpired:  # (CI, 2026-12-21, training beside it): say where
+        where = [f"{c.pid} {c.status()} {' '.join(c.cmdline())[:80]}"
+                 for c in psutil.Process(proc.pid).children(recursive=True)]  # fmt: skip
+        proc.send_signal(signal.SIGABRT)  # PYTHONFAULTHANDLER: its threads' stacks, then gone
+        pytest.fail(f"no exit 60 s after SIGTERM; below it: {where}; output: "
+                    f"{output_after_stop(proc)[-3000:]}")  # fmt: skip
     output = proc.stdout.read()
     assert rc == 130, f"exit {rc}:\n{output[-4000:]}"
     assert "resume from the last checkpoint" in output
