@@ -436,13 +436,10 @@ def run_flywheel(req: FlywheelRequest, echo: Callable[[str], None] = print) -> l
     return out
 
 
-def _pct(stat: dict) -> str:
-    lo, hi = stat["ci95"]
-    return f"{100 * stat['rate']:.0f}% [{100 * lo:.0f}-{100 * hi:.0f}]"
-
-
 def rounds_markdown(records: list[dict]) -> str:
     """The rounds as a markdown table (the CLI's summary and RESULTS.md's section)."""
+    from trainer.report import rate_cell, shown
+
     lines = [
         "| round | handed over | autonomous | resolved by operator | escalated at pick / "
         "press / place | interventions learnt | frames added | fine-tune (steps, train s) "
@@ -453,20 +450,20 @@ def rounds_markdown(records: list[dict]) -> str:
         h, a, t, e = r["handover"], r["autonomous_success"], r["trained"], r["eval_after"]
         stages = " / ".join(str(r["escalation_stages"][st]) for st in ("pick", "press", "place"))
         lines.append(
-            f"| {r['round']} | {h['k']}/{h['n']}, {_pct(h)} | {a['k']}/{a['n']} | "
+            f"| {r['round']} | {h['k']}/{h['n']}, {rate_cell(h)} | {a['k']}/{a['n']} | "
             f"{r['resolved_by_operator']} | {stages} | {r['interventions']} | "
             f"{r['added']['frames']} | {t['from_step']}->{t['to_step']}, {t['train_s']:.0f} | "
-            f"{_pct(e)} of {e['trials']} |"
+            f"{rate_cell(e)} of {e['trials']} |"
         )
     if records and records[0].get("eval_before"):
         first, last = records[0], records[-1]
         lines += [
             "",
-            f"Before round 0 the same evaluation gave policy 0 {_pct(first['eval_before'])}. "
+            f"Before round 0 the same evaluation gave policy 0 {rate_cell(first['eval_before'])}. "
             f"Evaluation seeds {first['eval_seeds'][0]}-{first['eval_seeds'][1]}, the whole "
             "task, every round on the same ones; recoveries on the flywheel's own block of "
             f"scenes from seed {FLYWHEEL_SEEDS.start}. Last checkpoint: "
-            f"`{last['checkpoint_after']}`.",
+            f"`{shown(last['checkpoint_after'])}`.",
         ]
     return "\n".join(lines)
 

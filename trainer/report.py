@@ -58,7 +58,7 @@ def policy_name(ev: dict, ablation: bool = True) -> str:
     return Path(ev["checkpoint"]).name + suffix
 
 
-def _cell(stat: dict) -> str:
+def rate_cell(stat: dict) -> str:
     lo, hi = stat["ci95"]
     return f"{100 * stat['rate']:.0f}% [{100 * lo:.0f}-{100 * hi:.0f}]"
 
@@ -77,8 +77,8 @@ def table(evals: list[dict]) -> str:
     for ev in evals:
         s = ev["summary"]
         cells = [
-            "operator" if st in by_operator(ev) else _cell(s["stages"][st]) for st in STAGES
-        ] + [_cell(s["total"])]
+            "operator" if st in by_operator(ev) else rate_cell(s["stages"][st]) for st in STAGES
+        ] + [rate_cell(s["total"])]
         lines.append(
             f"| {policy_name(ev)} | {ev['split']} | {s['trials']} | " + " | ".join(cells) + " |"
         )
