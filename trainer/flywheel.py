@@ -91,8 +91,9 @@ def prepare(req: FlywheelRequest) -> tuple[Path, Path]:
     from trainer.report import training_record
 
     ds, run = req.out / "dataset", req.out / "run"
-    src_run = req.checkpoint.resolve().parents[2]  # RUN/checkpoints/STEP/pretrained_model
-    in_run = (src_run / "pnr_train.json").is_file()
+    up = req.checkpoint.resolve().parents  # RUN/checkpoints/STEP/pretrained_model, or not
+    src_run = up[2] if len(up) > 2 else up[-1]
+    in_run = len(up) > 2 and (src_run / "pnr_train.json").is_file()
     if not in_run and not training_record(str(req.checkpoint.resolve())):
         raise FlywheelError(
             f"{req.checkpoint} is neither in a `trainer train` run nor an exported model "
