@@ -27,6 +27,9 @@ _libc = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") el
 
 def _die_with(parent: int):
     def set_death_signal() -> None:  # runs in the child, after fork, before exec
+        # no signal blocked: exec keeps the mask of the thread that forked, and a child
+        # whose SIGTERM stays pending would never stop
+        signal.pthread_sigmask(signal.SIG_SETMASK, set())
         _libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
         if os.getppid() != parent:  # the parent died before the prctl took effect
             os.kill(os.getpid(), signal.SIGTERM)

@@ -16,8 +16,8 @@ from services.fabric.cli import (
     ModeOpt,
     RobotIdOpt,
     exit_within,
-    raise_interrupt,
     setup_logging,
+    stop_on_sigterm,
     zenoh_overrides,
 )
 
@@ -191,7 +191,7 @@ def collect(
     if variation not in ("store", "none"):
         raise typer.BadParameter("--variation must be store or none")
     setup_logging("warning")
-    signal.signal(signal.SIGTERM, raise_interrupt)  # a kill stops the stack it started too
+    stop_on_sigterm()  # a kill stops the stack it started too
     try:
         results = do_collect(
             episodes,

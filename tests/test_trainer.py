@@ -181,6 +181,9 @@ def test_sigterm_stops_lerobot_train_too(ftact_dataset, tmp_path):
          "--variant", "ftact", "--preset", "tiny", "--out", str(out), "--steps", "100000"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env={**os.environ, "PYTHONFAULTHANDLER": "1"},  # a crash on the way out says where
+        # started with SIGTERM blocked, as from a thread that blocked it: exec keeps the
+        # mask, and the trainer must unblock it (CI, 2026-12-21: a SIGTERM left pending)
+        preexec_fn=lambda: signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM}),
     )  # fmt: skip
     deadline = time.monotonic() + 240
     while not (out / "loss.csv").is_file():  # lerobot is training
@@ -198,6 +201,9 @@ def test_sigterm_stops_lerobot_train_too(ftact_dataset, tmp_path):
     except subprocess.TimeoutExpired:  # (CI, 2026-12-21, training beside it): say where
         where = [f"{c.pid} {c.status()} {' '.join(c.cmdline())[:80]}"
                  for c in psutil.Process(proc.pid).children(recursive=True)]  # fmt: skip
+        masks = [ln for ln in Path(f"/proc/{proc.pid}/status").read_text().splitlines()
+                 if ln.startswith(("SigPnd", "ShdPnd", "SigBlk", "SigIgn", "SigCgt"))]  # fmt: skip
+        where.append("; ".join(masks))
         proc.send_signal(signal.SIGABRT)  # PYTHONFAULTHANDLER: its threads' stacks, then gone
         pytest.fail(f"no exit 60 s after SIGTERM; below it: {where}; output: "
                     f"{output_after_stop(proc)[-3000:]}")  # fmt: skip

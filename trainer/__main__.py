@@ -7,13 +7,12 @@ server, judged by sim truth), probe (what a checkpoint relies on, offline), tabl
 """
 
 import json
-import signal
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from services.fabric.cli import raise_interrupt, setup_logging
+from services.fabric.cli import setup_logging, stop_on_sigterm
 from sim_robot.scenario import EVAL_SEEDS, FLYWHEEL_SEEDS
 
 app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
@@ -96,7 +95,7 @@ def train_cmd(
         augment=augment,
         include_failed=include_failed,
     )
-    signal.signal(signal.SIGTERM, raise_interrupt)  # stop lerobot-train with it
+    stop_on_sigterm()  # stop lerobot-train with it
     try:
         ckpt = train(req)
     except KeyboardInterrupt:
@@ -270,7 +269,7 @@ def eval_cmd(
         [ck for ck in (checkpoint, compare) if ck], split, seed, trials, allow_training_seeds
     )
     setup_logging("warning")
-    signal.signal(signal.SIGTERM, raise_interrupt)  # so the stack it started is stopped too
+    stop_on_sigterm()  # so the stack it started is stopped too
     stem = f"{run_name(checkpoint)}_{split}_s{seed}_n{trials}"
     if from_stage:
         stem += f"_from-{from_stage}"
@@ -357,7 +356,7 @@ def flywheel_cmd(
     if split not in ("trained", "untrained"):
         raise typer.BadParameter("--split must be trained or untrained")
     setup_logging("warning")
-    signal.signal(signal.SIGTERM, raise_interrupt)
+    stop_on_sigterm()
     req = FlywheelRequest(
         checkpoint=checkpoint,
         dataset=dataset,

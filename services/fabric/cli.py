@@ -77,6 +77,14 @@ def raise_interrupt(signum: int, _frame=None) -> None:
     raise KeyboardInterrupt
 
 
+def stop_on_sigterm() -> None:
+    """SIGTERM raises KeyboardInterrupt once (raise_interrupt), and is unblocked: a
+    blocked signal survives exec, so a process started from a thread that blocked it
+    would never see its SIGTERM (pending, as CI's trainer did on 2026-12-21)."""
+    signal.signal(signal.SIGTERM, raise_interrupt)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
+
+
 class Stoppable(Protocol):
     stop_event: threading.Event  # set to stop
 
