@@ -49,6 +49,7 @@ def _worker(conn, stream: str, xml: str, endpoint_cfg: dict, key: str, quality: 
 
     from schemas import CompressedImage
     from services.fabric import TypedPublisher, ZenohSettings, open_session
+    from services.fabric.cli import exit_within
 
     session = open_session(ZenohSettings(**endpoint_cfg))
     import zenoh
@@ -87,8 +88,6 @@ def _worker(conn, stream: str, xml: str, endpoint_cfg: dict, key: str, quality: 
     finally:
         # nothing to save: a Zenoh close that hangs (the router going at the same moment,
         # as when the command that started the stack is killed) must not keep this alive
-        from services.fabric.cli import exit_within
-
         exit_within(5.0)
         pub.close()
         renderer.close()

@@ -90,7 +90,7 @@ def test_a_flywheel_can_start_from_an_exported_model(checkpoint, tmp_path):
     """models/ftact has weights but no optimizer: round 0's fine-tune starts a run from it
     (its scenes and steps kept as the parent's), and from then on the run is the policy."""
     from trainer.export import export_checkpoint
-    from trainer.flywheel import FlywheelRequest, finetune, policy_of, prepare
+    from trainer.flywheel import FlywheelError, FlywheelRequest, finetune, policy_of, prepare
     from trainer.train import last_step
 
     exported = tmp_path / "models" / "ftact"
@@ -107,5 +107,5 @@ def test_a_flywheel_can_start_from_an_exported_model(checkpoint, tmp_path):
     parent = json.loads((exported / "pnr_train.json").read_text())
     assert rec["init_from"]["step"] == parent["step"]
 
-    with pytest.raises(Exception, match="neither in a `trainer train` run nor an exported"):
+    with pytest.raises(FlywheelError, match="neither in a `trainer train` run nor an exported"):
         prepare(FlywheelRequest(tmp_path / "nothing", ds, tmp_path / "fw2"))

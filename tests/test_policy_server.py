@@ -192,7 +192,7 @@ def test_the_mean_wrench_ablation_feeds_the_training_mean_and_nothing_else(check
     import pytest
     import torch
 
-    from services.policy_server.checkpoint import LoadedPolicy
+    from services.policy_server.checkpoint import CheckpointError, LoadedPolicy
     from services.policy_server.settings import PolicyServerSettings
 
     live, ablated = LoadedPolicy(checkpoint, "cpu"), LoadedPolicy(checkpoint, "cpu", "mean")
@@ -208,6 +208,9 @@ def test_the_mean_wrench_ablation_feeds_the_training_mean_and_nothing_else(check
     )  # fmt: skip
     np.testing.assert_array_equal(ablated.infer(a)[0], ablated.infer(b)[0])  # wrench ignored
     assert not np.array_equal(live.infer(a)[0], live.infer(b)[0])
+    ablated.layout = "act"  # an ACT policy reads no wrench: nothing to replace, refused
+    with pytest.raises(CheckpointError, match="reads no wrench"):
+        ablated._mean_wrench()
     assert PolicyServerSettings(wrench_input="mean").wrench_input == "mean"
     with pytest.raises(ValueError):
         PolicyServerSettings(wrench_input="zero")

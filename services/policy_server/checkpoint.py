@@ -139,7 +139,6 @@ class LoadedPolicy:
             for key, f in feats.items()
             if key.startswith("observation.images.")
         }
-        self.wrench_input = wrench_input
         self.mean_wrench = self._mean_wrench() if wrench_input == "mean" else None
         self.chunk_size = self.policy.config.chunk_size
         self.task = DEFAULT_TASK  # what the dataset was recorded with (ACT ignores it)

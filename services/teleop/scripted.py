@@ -235,10 +235,9 @@ class ScriptedOperator:
                 yield from self._move(hand, [px, 0.0, z], 0.0, 0.08)
             yield from self._hold(hand, 0.3)
             after = self.truth()
-            failed = self._bottle(after).tilt_deg > 20.0 or not self._held(after)
-            if failed and style.mistake != "shallow":  # shallow goes on to place it anyway
-                log.info("press failed: tilt %.0f deg after it, held %s",
-                         self._bottle(after).tilt_deg, self._held(after))  # fmt: skip
+            tilt, held = self._bottle(after).tilt_deg, self._held(after)
+            if (tilt > 20.0 or not held) and style.mistake != "shallow":  # shallow places it
+                log.info("press failed: tilt %.0f deg after it, held %s", tilt, held)
                 return Outcome.FAILURE
             if stop_at == "place":
                 return Outcome.SUCCESS
