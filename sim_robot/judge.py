@@ -149,6 +149,28 @@ class StageJudge:
         return r
 
 
+def end_state(truth: SimTruth, target: str = "bottle_0") -> dict:
+    """How one truth sample leaves the target, by Place's rules: `standing` is on the
+    table within PLACE_TILT of vertical with no finger on it (a recovery's own report
+    says what its detectors believed; this is what happened)."""
+
+    def force(a: str, b: str) -> float:
+        key = tuple(sorted((a, b)))
+        return sum(c.normal_force for c in truth.contacts if (c.a, c.b) == key)
+
+    o = next((o for o in truth.objects if o.name == target), None)
+    if o is None:
+        return {"standing": False, "tilt_deg": None, "on_table": False, "touched": False}
+    on_table = force(target, "table") > 0.0
+    touched = force(target, "finger_left") + force(target, "finger_right") > 0.0
+    return {
+        "standing": on_table and o.tilt_deg <= PLACE_TILT and not touched,
+        "tilt_deg": round(float(o.tilt_deg), 1),
+        "on_table": on_table,
+        "touched": touched,
+    }
+
+
 def _bottom_above_table(o, table_z: float) -> float:
     kind = KINDS[o.kind]
     tilt = np.radians(min(o.tilt_deg, 180 - o.tilt_deg))

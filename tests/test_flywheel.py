@@ -28,6 +28,10 @@ def test_one_flywheel_round_turns_an_escalation_into_data_and_a_new_policy(check
     assert rec["handover"]["k"] == 1 and rec["handover"]["n"] == 1  # a tiny policy fails
     assert rec["escalation_stages"]["pick"] == 1 and rec["resolved_by_operator"] == 1
     assert rec["interventions"] == 1 and rec["added"]["episodes"] == 1
+    # sim truth at the recovery's end agrees with the operator's "finished": it stands
+    (row,) = [json.loads(line) for line in (out / "round_0" / "recoveries.jsonl").open()]
+    assert row["truth"]["standing"] and row["truth"]["tilt_deg"] <= 10, row["truth"]
+    assert rec["truth_standing"] == 1
     assert rec["added"]["frames"] > 100
     assert rec["trained"]["to_step"] == rec["trained"]["from_step"] + 5
     assert rec["eval_after"]["trials"] == 1 and rec["eval_before"] is not None

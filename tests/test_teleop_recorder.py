@@ -25,7 +25,7 @@ from recorder.repair import repair
 from schemas import keys
 from services.fabric import TypedPublisher, TypedSubscriber, ZenohSettings, query
 from services.robot_model import RobotModel
-from services.teleop.scripted import ScriptedOperator
+from services.teleop.scripted import ScriptedOperator, takeover_stage
 from services.teleop.settings import TeleopSettings
 from sim_robot.judge import StageJudge
 from tests.conftest import ROOT, owner_within, router_process, spawn, stop
@@ -65,6 +65,19 @@ def operator(session, router: str, seed: int = 0) -> ScriptedOperator:
         TeleopSettings(zenoh=ZenohSettings(connect=[router]), seed=seed, operator="scripted"),
         session,
     )
+
+
+def own_session(op: ScriptedOperator):
+    """Start a teleop session and the operator's whole plan, for a test to cut short
+    (standing in for a policy that stopped midway): (hand, style, plan)."""
+    from services.teleop.operator_hand import Style
+
+    op.sub_joints.drain()
+    hand = op._hand_now()
+    op._press_button(hand, "a")
+    assert op._wait_owner(f"teleop-{RID}")
+    style = Style.draw(op.rng)
+    return hand, style, op.plan(hand, style)
 
 
 def validate_file(path: Path, per_channel: int = 40) -> dict[str, int]:
@@ -148,14 +161,7 @@ def test_operator_finishes_a_half_done_task_on_handover(router, session):
     op = operator(session, router, seed=3)
     try:
         # a "policy" that picked the bottle and stopped: the operator's own pick, interrupted
-        op.sub_joints.drain()
-        hand = op._hand_now()
-        op._press_button(hand, "a")
-        assert op._wait_owner(f"teleop-{RID}")
-        from services.teleop.operator_hand import Style
-
-        style = Style.draw(op.rng)
-        plan = op.plan(hand, style)
+        hand, style, plan = own_session(op)
         for _ in range(int(5.5 / 0.02)):  # approach, grasp and lift, not more
             js = op._next_joints()
             op._publish(next(plan), js.stamp_ns, style)
@@ -180,6 +186,47 @@ def test_operator_finishes_a_half_done_task_on_handover(router, session):
         ]
         final = op.truth()
         assert next(o for o in final.objects if o.name == "bottle_0").tilt_deg < 10
+    finally:
+        op.close()
+        for p in procs:
+            stop(p)
+
+
+def test_operator_sets_down_a_half_turned_bottle_and_lets_go_of_a_standing_one(router, session):
+    """States a failing policy leaves that the stand-in used to give up on (the
+    flywheel's logs, docs/RESULTS.md): a bottle half turned in the hand, which its press
+    only turned further, and a bottle already standing, which it tried to pick as if lying.
+    Now it sets the first down (it stands, or lies and is picked again) and, for the
+    second, only takes the hand away."""
+    procs = start(router, cameras=False)
+    op = operator(session, router, seed=3)
+    try:
+        # a "policy" that stopped halfway through the press: the operator's own, cut short
+        hand, style, plan = own_session(op)
+        for i in range(int(20 / 0.02)):
+            js = op._next_joints()
+            op._publish(next(plan), js.stamp_ns, style)
+            truth = op.sub_truth.drain()
+            if truth is not None and i * 0.02 > 6.0 and op._held(truth):
+                tilt = op._bottle(truth).tilt_deg
+                if tilt < 45:
+                    break
+        op._press_button(hand, "b")
+        truth = op.truth()
+        assert op._held(truth) and 30 < op._bottle(truth).tilt_deg < 60, "setup: half turned"
+        assert takeover_stage(truth) == "place"  # set down, not pressed further
+        req = s.HandoverRequest(handover_id="h-1", recovery_id="r-1", robot_id=RID,
+                                why="press: no progress", stage=s.Stage.PRESS)  # fmt: skip
+        assert op.finish_handover(req) == s.Outcome.SUCCESS
+        final = op._bottle(op.truth())
+        assert final.tilt_deg < 10
+        # the bottle stands now, not held: a handover finds the task done but for the hand
+        assert takeover_stage(op.truth()) == "release"
+        again = req.model_copy(update={"handover_id": "h-2", "stage": s.Stage.PLACE})
+        assert op.finish_handover(again) == s.Outcome.SUCCESS
+        after = op._bottle(op.truth())
+        assert after.tilt_deg < 10
+        assert np.linalg.norm(np.subtract(after.position, final.position)) < 0.01  # untouched
     finally:
         op.close()
         for p in procs:

@@ -151,7 +151,7 @@ def run_recoveries(
     from deploy.demo import wait_http, wait_robot
     from deploy.launcher import Launcher
     from deploy.stack import embedded_stack, free_port, router_service, stack_env
-    from services.fabric import ZenohSettings, open_session, query
+    from services.fabric import TypedSubscriber, ZenohSettings, open_session, query
 
     folder = req.out / f"round_{round_}"
     journal = folder / "recoveries.jsonl"
@@ -193,6 +193,7 @@ def run_recoveries(
         wait_http(base, 60)
         wait_robot(base, "ghost-01", 60, token)
         z = open_session(ZenohSettings(connect=[endpoint]))
+        truth = TypedSubscriber(z, s.keys.sim_truth("ghost-01"), s.SimTruth, handler="latest")
         for sd in todo:
             reply = query(
                 z,
@@ -205,15 +206,31 @@ def run_recoveries(
                 raise FlywheelError(f"sim reset {sd} failed: {reply.reason}")
             time.sleep(1.5)  # a status of the new scene reaches the operator and recorder
             row = _one_recovery(base, token, sd, req.recovery_timeout_s)
+            row["truth"] = _truth_now(truth)
             _append(journal, row)
             done[sd] = row
             where = f" (escalated at {row['escalation_stage']})" if row["escalated"] else ""
             echo(f"  round {round_} recovery {sd}: {row['state']}{where}")
     finally:
         if z is not None:
+            truth.close()
             z.close()
         launcher.stop()
     return [done[sd] for sd in seeds]
+
+
+def _truth_now(sub, timeout_s: float = 5.0) -> dict | None:
+    """Where the bottle is as the recovery ends, from sim truth (None: no sample came)."""
+    from sim_robot.judge import end_state
+
+    sub.drain()  # a sample from before the recovery ended is not the end
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        got = sub.drain()
+        if got is not None:
+            return end_state(got)
+        time.sleep(0.05)
+    return None
 
 
 def _one_recovery(base: str, token: str, seed: int, timeout_s: float) -> dict:
@@ -379,6 +396,13 @@ def evaluate_policy(req: FlywheelRequest, checkpoint: Path, out: Path) -> dict:
     return run_evaluation(ev, out, resume=True)
 
 
+def _truth_count(rows: list[dict]) -> int | None:
+    """Recoveries that left the bottle standing, by sim truth; None when a row lacks it."""
+    if any(row.get("truth") is None for row in rows):
+        return None
+    return sum(row["truth"]["standing"] for row in rows)
+
+
 def _rate(k: int, n: int) -> dict:
     lo, hi = wilson(k, n)
     return {"k": k, "n": n, "rate": k / n if n else 0.0, "ci95": [lo, hi]}
@@ -413,6 +437,8 @@ def run_flywheel(req: FlywheelRequest, echo: Callable[[str], None] = print) -> l
             "handover": _rate(escalated, len(rows)),
             "autonomous_success": _rate(autonomous, len(rows)),
             "resolved_by_operator": sum(row["state"] == "resolved_by_operator" for row in rows),
+            # what sim truth says at each recovery's end (rows from before it was kept: None)
+            "truth_standing": _truth_count(rows),
             "escalation_stages": {
                 st: sum(row["escalation_stage"] == st for row in rows)
                 for st in ("pick", "press", "place")
@@ -442,17 +468,19 @@ def rounds_markdown(records: list[dict]) -> str:
     from trainer.report import rate_cell, shown
 
     lines = [
-        "| round | handed over | autonomous | resolved by operator | escalated at pick / "
-        "press / place | interventions learnt | frames added | fine-tune (steps, train s) "
-        "| evaluation after |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| round | handed over | autonomous | resolved by operator | bottle standing at the "
+        "end (sim truth) | escalated at pick / press / place | interventions learnt | "
+        "frames added | fine-tune (steps, train s) | evaluation after |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in records:
         h, a, t, e = r["handover"], r["autonomous_success"], r["trained"], r["eval_after"]
         stages = " / ".join(str(r["escalation_stages"][st]) for st in ("pick", "press", "place"))
+        k = r.get("truth_standing")
+        standing = "not kept" if k is None else f"{k}/{h['n']}"
         lines.append(
             f"| {r['round']} | {h['k']}/{h['n']}, {rate_cell(h)} | {a['k']}/{a['n']} | "
-            f"{r['resolved_by_operator']} | {stages} | {r['interventions']} | "
+            f"{r['resolved_by_operator']} | {standing} | {stages} | {r['interventions']} | "
             f"{r['added']['frames']} | {t['from_step']}->{t['to_step']}, {t['train_s']:.0f} | "
             f"{rate_cell(e)} of {e['trials']} |"
         )

@@ -67,6 +67,10 @@ from sim_robot.model.world import TABLE_EDGE_X, TABLE_Z
 
 log = logging.getLogger(__name__)
 
+ORDER = ("pick", "press", "place")
+ATTEMPTS = 3  # a takeover's tries at the task (a set-down and a fresh pick are two)
+LYING_IN_HAND_DEG = 20.0  # a held bottle within this of lying is pressed; else set down
+
 
 class ScriptedOperator:
     def __init__(self, settings: TeleopSettings, z=None, robot: RobotModel | None = None):
@@ -129,11 +133,7 @@ class ScriptedOperator:
         return next(o for o in truth.objects if o.name == "bottle_0")
 
     def _held(self, truth: SimTruth) -> bool:
-        f = {("bottle_0", "finger_left"): 0.0, ("bottle_0", "finger_right"): 0.0}
-        for c in truth.contacts:
-            if (c.a, c.b) in f:
-                f[(c.a, c.b)] += c.normal_force
-        return all(v > 1.0 for v in f.values())
+        return holds(truth)
 
     def ready_position(self) -> np.ndarray:
         """The tool's position in the robot's home pose: where a pick starts from."""
@@ -153,17 +153,39 @@ class ScriptedOperator:
                 hand.trigger = start_trig + (trigger - start_trig) * a
             yield hand
 
+    def _track(self, hand: Hand, style: Style, dz: float, duration: float, trigger=None):
+        """As `_move`, to `dz` above the grasp point where the bottle is at each tick
+        (the eyes follow a rolling bottle); ends on it."""
+        start_pos, start_yaw, start_trig = hand.pos.copy(), hand.yaw, hand.trigger
+        n = max(1, int(round(duration / TICK)))
+        for i in range(1, n + 1):
+            a = i / n
+            a = 3 * a * a - 2 * a * a * a
+            c, yaw = self._grasp_target(style)
+            hand.pos = start_pos + (c + np.array([0.0, 0.0, dz]) - start_pos) * a
+            hand.yaw = start_yaw + (yaw - start_yaw) * a
+            if trigger is not None:
+                hand.trigger = start_trig + (trigger - start_trig) * a
+            yield hand
+
     def _hold(self, hand: Hand, duration: float):
         for _ in range(max(1, int(round(duration / TICK)))):
             yield hand
 
     def plan(
-        self, hand: Hand, style: Style, start_at: str = "pick", stop_at: str | None = None
+        self,
+        hand: Hand,
+        style: Style,
+        start_at: str = "pick",
+        stop_at: str | None = None,
+        watch: bool = False,
     ) -> Generator:
         """Yields the hand each tick; returns an Outcome. Reads truth as it goes.
 
         `stop_at` (press or place) ends the plan when that stage is about to begin,
-        the bottle in the hand, with SUCCESS: "finish this for me" (a handback)."""
+        the bottle in the hand, with SUCCESS: "finish this for me" (a handback).
+        `watch` (a takeover): the pick follows the bottle as it comes down to it (a policy
+        may have left it rolling)."""
         sp = style.speed
         truth = self.truth()
         bottle = self._bottle(truth)
@@ -180,19 +202,21 @@ class ScriptedOperator:
                 # may leave it) lets the IK straighten the elbow, and from there it cannot
                 # reach down to the bottle (tests/test_teleop_recorder.py)
                 yield from self._move(hand, self.ready_position(), 0.0, 1.0 * sp)
-            truth = self.truth()
-            bottle = self._bottle(truth)
-            axis = _axis(bottle.quaternion)
-            yaw = float(np.arctan2(axis[1], axis[0]))
-            if abs(yaw) > np.pi / 2:  # cap toward the robot: grasp turned around
-                yaw -= np.sign(yaw) * np.pi
-            c = np.asarray(bottle.position) + axis * style.grasp_offset
-            if style.mistake == "miss":
-                c = c + np.array([-axis[1], axis[0], 0.0]) * 0.06
-            above = np.array([c[0], c[1], c[2] + style.approach_h])
-            yield from self._move(hand, above, yaw, 1.5 * sp)
-            yield from self._move(hand, [c[0], c[1], c[2]], yaw, 1.0 * sp)
-            yield from self._move(hand, hand.pos, yaw, 0.6, trigger=1.0)
+            if watch:  # a bottle a policy pushed may still be rolling: follow it down
+                first, _ = self._grasp_target(style)
+                yield from self._track(hand, style, style.approach_h, 1.5 * sp)
+                yield from self._track(hand, style, 0.0, 1.0 * sp)
+                yield from self._track(hand, style, 0.0, 0.6, trigger=1.0)
+                c, yaw = hand.pos.copy(), hand.yaw
+                moved = np.linalg.norm(c[:2] - first[:2])
+                if moved > 0.01:
+                    log.info("the bottle rolled %.0f mm while the hand came down", 1000 * moved)
+            else:
+                c, yaw = self._grasp_target(style)
+                above = np.array([c[0], c[1], c[2] + style.approach_h])
+                yield from self._move(hand, above, yaw, 1.5 * sp)
+                yield from self._move(hand, [c[0], c[1], c[2]], yaw, 1.0 * sp)
+                yield from self._move(hand, hand.pos, yaw, 0.6, trigger=1.0)
             yield from self._hold(hand, 0.3)
             yield from self._move(hand, [c[0], c[1], TABLE_Z + 0.20], yaw, 1.0 * sp)
             yield from self._hold(hand, 0.3)
@@ -242,6 +266,11 @@ class ScriptedOperator:
             if stop_at == "place":
                 return Outcome.SUCCESS
             start_at = "place"
+        if start_at == "release":  # the bottle stands on its own: take the hand away
+            yield from self._move(hand, hand.pos, hand.yaw, 0.5, trigger=0.0)
+            clear = max(hand.pos[2], TABLE_Z + kind.height + 0.15)
+            up = [hand.pos[0], hand.pos[1], clear]
+            return (yield from self._leave_standing(hand, up, hand.yaw, sp, "release"))
         if start_at == "place":
             x, y = style.place_xy
             lift = TABLE_Z + kind.height / 2 + 0.08
@@ -260,14 +289,32 @@ class ScriptedOperator:
                 z -= 0.003
                 yield from self._move(hand, [x, y, z], 0.0, 0.06)
             yield from self._move(hand, hand.pos, 0.0, 0.6, trigger=0.0)
-            yield from self._move(hand, [x, y, TABLE_Z + kind.height / 2 + 0.25], 0.0, 1.2 * sp)
-            yield from self._hold(hand, 2.2)
-            b = self._bottle(self.truth())
-            if b.tilt_deg > PLACE_TILT:
-                log.info("place failed: the bottle stands at %.0f deg", b.tilt_deg)
-                return Outcome.FAILURE
-            return Outcome.SUCCESS
+            up = [x, y, TABLE_Z + kind.height / 2 + 0.25]
+            return (yield from self._leave_standing(hand, up, 0.0, sp, "place"))
         return Outcome.FAILURE
+
+    def _leave_standing(self, hand: Hand, up, yaw: float, speed: float, what: str):
+        """Lift the open hand clear, wait, and see whether the bottle stands (an Outcome)."""
+        yield from self._move(hand, up, yaw, 1.2 * speed)
+        yield from self._hold(hand, 2.2)
+        b = self._bottle(self.truth())
+        if b.tilt_deg > PLACE_TILT:
+            log.info("%s failed: the bottle stands at %.0f deg", what, b.tilt_deg)
+            return Outcome.FAILURE
+        return Outcome.SUCCESS
+
+    def _grasp_target(self, style: Style) -> tuple[np.ndarray, float]:
+        """Where to close the hand on the lying bottle, and the hand's yaw (cap toward
+        the robot)."""
+        bottle = self._bottle(self.truth())
+        axis = _axis(bottle.quaternion)
+        yaw = float(np.arctan2(axis[1], axis[0]))
+        if abs(yaw) > np.pi / 2:  # cap toward the robot: grasp turned around
+            yaw -= np.sign(yaw) * np.pi
+        c = np.asarray(bottle.position) + axis * style.grasp_offset
+        if style.mistake == "miss":
+            c = c + np.array([-axis[1], axis[0], 0.0]) * 0.06
+        return c, yaw
 
     # ------------------------------------------------------------------ driving
     def _hand_now(self) -> Hand:
@@ -447,22 +494,17 @@ class ScriptedOperator:
             if pressed:
                 self._press_button(hand, "b")  # ends the session the A started
             return self._drop(req)
-        truth = self.truth()
-        bottle = self._bottle(truth)
-        if self._held(truth):
-            start = "place" if bottle.tilt_deg < 15 else "press"
-        else:
-            start = "pick"
-        log.info("taking over at %s: bottle at %s, tilt %.0f deg, %s", start,
-                 np.round(bottle.position, 3).tolist(), bottle.tilt_deg,
-                 "in the hand" if start != "pick" else "not held")  # fmt: skip
         style = Style.draw(self.rng)
-        order = ("pick", "press", "place")
         back = self.s.handback_at
-        if back is not None and order.index(start) >= order.index(back):
-            back = None  # already past it: finish the task
+        if back is not None:
+            start = takeover_stage(self.truth(), handback=True)
+            if ORDER.index(start) >= ORDER.index(back):
+                back = None  # already past it: finish the task
         hand.engage = True
-        plan = self.plan(hand, style, start, stop_at=back)
+        if back is not None:  # do the stages before `back`, once, and hand back
+            plan = self.plan(hand, style, start, stop_at=back)
+        else:
+            plan = self.recover(hand, style)
         outcome = self.drive(plan, hand, style, since=vanished)
         hand.engage = False
         self._press_button(hand, "a" if outcome == Outcome.SUCCESS else "b")
@@ -473,6 +515,24 @@ class ScriptedOperator:
         else:
             self._answer(req, HandoverStatus.FINISHED, outcome)
             log.info("handover %s finished: %s", req.handover_id, outcome)
+        return outcome
+
+    def recover(self, hand: Hand, style: Style) -> Generator:
+        """Finish a task a policy left in any state, as a person in VR does: look, take
+        it up from there, and when an attempt fails, look again and start over from what
+        is there now (a half-turned bottle set down is picked again), up to ATTEMPTS."""
+        outcome = Outcome.FAILURE
+        for attempt in range(1, ATTEMPTS + 1):
+            truth = self.truth()
+            if self._bottle(truth).position[2] < TABLE_Z - 0.2:
+                log.info("the bottle is off the table: nothing the hand can reach")
+                return Outcome.FAILURE
+            start = takeover_stage(truth)
+            outcome = yield from self.plan(hand, style, start, watch=True)
+            if outcome == Outcome.SUCCESS:
+                return outcome
+            if attempt < ATTEMPTS:
+                log.info("attempt %d of %d failed: looking again", attempt, ATTEMPTS)
         return outcome
 
     def _drop(self, req: HandoverRequest) -> Outcome:
@@ -497,6 +557,38 @@ class ScriptedOperator:
         self.token.undeclare()
         if self.own_session:
             self.z.close()
+
+
+def _force(truth: SimTruth, a: str, b: str) -> float:
+    return sum(c.normal_force for c in truth.contacts if {c.a, c.b} == {a, b})
+
+
+def holds(truth: SimTruth, target: str = "bottle_0") -> bool:
+    """Both fingers press on the target (more than 1 N each)."""
+    return all(_force(truth, target, f) > 1.0 for f in ("finger_left", "finger_right"))
+
+
+def takeover_stage(truth: SimTruth, handback: bool = False) -> str:
+    """Where to take a task up, from what the eyes see (logged: the flywheel's record of
+    why interventions fail). With `handback`, as the stand-in always did: a held bottle
+    is pressed unless it is nearly upright."""
+    bottle = next(o for o in truth.objects if o.name == "bottle_0")
+    tilt, held = bottle.tilt_deg, holds(truth)
+    lying = abs(tilt - 90.0) <= LYING_IN_HAND_DEG
+    if handback:
+        start = ("place" if tilt < 15 else "press") if held else "pick"
+    elif held and lying and _force(truth, "bottle_0", "table") > 0.0:
+        start = "pick"  # a policy's grip on a bottle it never lifted: grasp it afresh
+    elif held:  # lying in the hand: press it; half turned or upside down: set it down
+        start = "press" if lying else "place"
+    elif tilt <= PLACE_TILT and bottle.position[2] > TABLE_Z:
+        start = "release"  # standing: the policy did it; only the hand is in the way
+    else:
+        start = "pick"
+    log.info("taking over at %s: bottle at %s, tilt %.0f deg, %s", start,
+             np.round(bottle.position, 3).tolist(), tilt,
+             "in the hand" if held else "not held")  # fmt: skip
+    return start
 
 
 def _axis(quat) -> np.ndarray:
