@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from trainer.flywheel import FlywheelRequest, run_recoveries
+from trainer.flywheel import FlywheelRequest, run_recoveries, truth_standing
 from trainer.stats import wilson
 
 
@@ -34,8 +34,8 @@ def main() -> None:
     esc = [r for r in rows if r["escalated"]]
     done = sum(r["state"] == "resolved_by_operator" for r in esc)
     lo, hi = wilson(done, len(esc)) if esc else (0.0, 0.0)
-    kept = [r["truth"] for r in rows if r.get("truth")]  # (journals before 2026-12-24: none)
-    standing = f"{sum(t['standing'] for t in kept)}/{len(kept)}" if kept else "not kept"
+    k = truth_standing(rows)  # (journals from before 2026-12-24 kept no truth)
+    standing = "not kept" if k is None else f"{k}/{len(rows)}"
     print(
         f"escalated {len(esc)}/{len(rows)}; the operator finished {done}/{len(esc)} "
         f"[{100 * lo:.0f}-{100 * hi:.0f}]%; bottle standing at the end {standing}"

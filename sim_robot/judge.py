@@ -76,10 +76,6 @@ class StageJudge:
         self._standing_since: float | None = None
         self._cleared = False
 
-    def _contact(self, truth: SimTruth, a: str, b: str) -> float:
-        key = tuple(sorted((a, b)))
-        return sum(c.normal_force for c in truth.contacts if (c.a, c.b) == key)
-
     def update(self, truth: SimTruth) -> JudgeResult:
         r = self.result
         if self._t0 is None:
@@ -105,13 +101,13 @@ class StageJudge:
             return r
 
         held = (
-            self._contact(truth, self.target, "finger_left") > HOLD_N
-            and self._contact(truth, self.target, "finger_right") > HOLD_N
+            contact_force(truth, self.target, "finger_left") > HOLD_N
+            and contact_force(truth, self.target, "finger_right") > HOLD_N
         )
-        fingers = self._contact(truth, self.target, "finger_left") + self._contact(
+        fingers = contact_force(truth, self.target, "finger_left") + contact_force(
             truth, self.target, "finger_right"
         )
-        on_table = self._contact(truth, self.target, "table") > 0.0
+        on_table = contact_force(truth, self.target, "table") > 0.0
         tilt = target.tilt_deg
         stages = r.stages
         gripper = np.asarray(truth.gripper_position or [np.inf] * 3)
@@ -149,20 +145,25 @@ class StageJudge:
         return r
 
 
+def contact_force(truth: SimTruth, a: str, b: str) -> float:
+    """Normal force between two entities in one truth sample (its pairs are sorted)."""
+    key = tuple(sorted((a, b)))
+    return sum(c.normal_force for c in truth.contacts if (c.a, c.b) == key)
+
+
 def end_state(truth: SimTruth, target: str = "bottle_0") -> dict:
     """How one truth sample leaves the target, by Place's rules: `standing` is on the
     table within PLACE_TILT of vertical with no finger on it (a recovery's own report
     says what its detectors believed; this is what happened)."""
 
-    def force(a: str, b: str) -> float:
-        key = tuple(sorted((a, b)))
-        return sum(c.normal_force for c in truth.contacts if (c.a, c.b) == key)
-
     o = next((o for o in truth.objects if o.name == target), None)
     if o is None:
         return {"standing": False, "tilt_deg": None, "on_table": False, "touched": False}
-    on_table = force(target, "table") > 0.0
-    touched = force(target, "finger_left") + force(target, "finger_right") > 0.0
+    on_table = contact_force(truth, target, "table") > 0.0
+    touched = (
+        contact_force(truth, target, "finger_left") + contact_force(truth, target, "finger_right")
+        > 0.0
+    )
     return {
         "standing": on_table and o.tilt_deg <= PLACE_TILT and not touched,
         "tilt_deg": round(float(o.tilt_deg), 1),

@@ -396,7 +396,7 @@ def evaluate_policy(req: FlywheelRequest, checkpoint: Path, out: Path) -> dict:
     return run_evaluation(ev, out, resume=True)
 
 
-def _truth_count(rows: list[dict]) -> int | None:
+def truth_standing(rows: list[dict]) -> int | None:
     """Recoveries that left the bottle standing, by sim truth; None when a row lacks it."""
     if any(row.get("truth") is None for row in rows):
         return None
@@ -438,7 +438,7 @@ def run_flywheel(req: FlywheelRequest, echo: Callable[[str], None] = print) -> l
             "autonomous_success": _rate(autonomous, len(rows)),
             "resolved_by_operator": sum(row["state"] == "resolved_by_operator" for row in rows),
             # what sim truth says at each recovery's end (rows from before it was kept: None)
-            "truth_standing": _truth_count(rows),
+            "truth_standing": truth_standing(rows),
             "escalation_stages": {
                 st: sum(row["escalation_stage"] == st for row in rows)
                 for st in ("pick", "press", "place")

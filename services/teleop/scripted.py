@@ -61,7 +61,7 @@ from services.teleop.operator_hand import (
     WristFeel,
 )
 from services.teleop.settings import TeleopSettings
-from sim_robot.judge import PLACE_TILT
+from sim_robot.judge import HOLD_N, PLACE_TILT, contact_force
 from sim_robot.model.bottles import KINDS
 from sim_robot.model.world import TABLE_EDGE_X, TABLE_Z
 
@@ -559,13 +559,9 @@ class ScriptedOperator:
             self.z.close()
 
 
-def _force(truth: SimTruth, a: str, b: str) -> float:
-    return sum(c.normal_force for c in truth.contacts if {c.a, c.b} == {a, b})
-
-
 def holds(truth: SimTruth, target: str = "bottle_0") -> bool:
-    """Both fingers press on the target (more than 1 N each)."""
-    return all(_force(truth, target, f) > 1.0 for f in ("finger_left", "finger_right"))
+    """Both fingers press on the target (more than HOLD_N each, as the judge counts)."""
+    return all(contact_force(truth, target, f) > HOLD_N for f in ("finger_left", "finger_right"))
 
 
 def takeover_stage(truth: SimTruth, handback: bool = False) -> str:
@@ -577,7 +573,7 @@ def takeover_stage(truth: SimTruth, handback: bool = False) -> str:
     lying = abs(tilt - 90.0) <= LYING_IN_HAND_DEG
     if handback:
         start = ("place" if tilt < 15 else "press") if held else "pick"
-    elif held and lying and _force(truth, "bottle_0", "table") > 0.0:
+    elif held and lying and contact_force(truth, "bottle_0", "table") > 0.0:
         start = "pick"  # a policy's grip on a bottle it never lifted: grasp it afresh
     elif held:  # lying in the hand: press it; half turned or upside down: set it down
         start = "press" if lying else "place"
