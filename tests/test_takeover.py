@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from schemas import Contact, ObjectPose, SimTruth
-from services.teleop.scripted import holds, takeover_stage
+from services.teleop.scripted import holds, in_hand_stage, takeover_stage
 from sim_robot.model.bottles import TRAINED_KINDS
 
 
@@ -52,3 +52,15 @@ def test_one_finger_is_not_a_grip():
     t = truth(90)
     t.contacts.append(Contact(a="bottle_0", b="finger_left", normal_force=9.0))
     assert not holds(t)
+
+
+@pytest.mark.parametrize(
+    ("tilt", "stage"),
+    [(90, "press"), (72, "press"), (108, "press"), (35, "place"), (5, "place"), (170, "place")],
+)
+def test_a_picked_bottle_is_pressed_only_when_it_lies_in_the_hand(tilt, stage):
+    """After a takeover's pick the stand-in looks again: a bottle that leant at 35 deg was
+    picked leaning, and pressing it turned it upside down and off the table (the takeover
+    A/B's one loss); it is set down instead, to stand or to lie and be picked again."""
+    assert in_hand_stage(tilt) == stage
+    assert takeover_stage(truth(tilt, held=True, table=False, z=0.95)) == stage

@@ -3,7 +3,8 @@ simulation.
 
 train (stock lerobot-train with a preset), eval (lockstep sim through the policy
 server, judged by sim truth), probe (what a checkpoint relies on, offline), table
-(docs/RESULTS.md from stored evaluations), export (a checkpoint to ship in models/).
+(docs/RESULTS.md from stored evaluations), average (one policy from several checkpoints
+of a run), export (a checkpoint to ship in models/).
 """
 
 import json
@@ -443,6 +444,27 @@ def export_cmd(
         f"{done['out']}: step {done['step']}, {done['parameters'] / 1e6:.1f} M parameters, "
         f"{done['source_mb']} MB -> {done['stored_mb']} MB (bf16)"
     )
+
+
+@app.command("average")
+def average_cmd(
+    checkpoints: Annotated[
+        list[Path], typer.Argument(help="Two or more pretrained_model folders of one run.")
+    ],
+    out: Annotated[Path, typer.Option(help="Folder to write (a pretrained_model folder).")],
+    replace: Annotated[bool, typer.Option("--replace", help="Overwrite --out.")] = False,
+) -> None:
+    """Average the weights of a run's checkpoints into one policy (stochastic weight
+    averaging): one policy from a stretch of the run, not one point of it. `trainer eval`
+    and `trainer export` take the result as they take a checkpoint."""
+    from trainer.average import average_checkpoints
+
+    try:
+        done = average_checkpoints(checkpoints, out, replace)
+    except ValueError as err:
+        typer.echo(f"trainer average: {err}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"{done['out']}: {done['tensors']} tensors averaged over steps {done['steps']}")
 
 
 @app.command("chain")

@@ -39,29 +39,19 @@ def export_checkpoint(checkpoint: Path, out: Path, replace: bool = False) -> dic
     run = record_folder(checkpoint)  # not None: the record was found there
     chain = chain_rows(run, record)  # read before `out` is replaced: it may be the parent
 
-    tmp = out.with_name(out.name + ".partial")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    for f in checkpoint.iterdir():
-        if f.is_file() and f.name != WEIGHTS:
-            shutil.copy2(f, tmp / f.name)
+    tmp = partial_copy(checkpoint, run, out)
     weights = load_file(checkpoint / WEIGHTS)
     stored = {
         k: (v.to(torch.bfloat16) if v.is_floating_point() else v).contiguous()
         for k, v in weights.items()
     }
     save_file(stored, tmp / WEIGHTS, metadata={"format": "pt", "exported_dtype": "bfloat16"})
-    for name in ("loss.csv", "loss.png"):
-        if (run / name).is_file():
-            shutil.copy2(run / name, tmp / name)
     record = {**record, "exported_from": str(checkpoint), "weights_dtype": "bfloat16"}
     (tmp / RECORD).write_text(json.dumps(record, indent=2))
     if chain:  # its plot names the variant from the record written just above
         write_chain(chain, tmp)
         plot_chain([tmp], tmp / CHAIN_PNG)
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
+    swap_in(tmp, out)
     return {
         "out": str(out),
         "step": record.get("step"),
@@ -69,3 +59,25 @@ def export_checkpoint(checkpoint: Path, out: Path, replace: bool = False) -> dic
         "source_mb": round((checkpoint / WEIGHTS).stat().st_size / 1e6, 1),
         "stored_mb": round((out / WEIGHTS).stat().st_size / 1e6, 1),
     }
+
+
+def partial_copy(checkpoint: Path, run: Path, out: Path) -> Path:
+    """A fresh OUT.partial holding every file of `checkpoint` but its weights, and the
+    run's loss curve; the caller writes the weights and the record, then `swap_in`."""
+    tmp = out.with_name(out.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for f in checkpoint.iterdir():
+        if f.is_file() and f.name != WEIGHTS:
+            shutil.copy2(f, tmp / f.name)
+    for name in ("loss.csv", "loss.png"):
+        if (run / name).is_file():
+            shutil.copy2(run / name, tmp / name)
+    return tmp
+
+
+def swap_in(tmp: Path, out: Path) -> None:
+    """Replace `out` with the finished `tmp` (a crash before this leaves `out` as it was)."""
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)

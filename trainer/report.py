@@ -54,7 +54,8 @@ def policy_name(ev: dict, ablation: bool = True) -> str:
     rec = record_of(ev)
     suffix = ", mean wrench" if ablation and ev.get("wrench_input", "live") != "live" else ""
     if rec:
-        return f"{rec['variant'].upper()} ({rec['preset']}{suffix})"
+        averaged = ", averaged" if rec.get("averaged") else ""
+        return f"{rec['variant'].upper()} ({rec['preset']}{averaged}{suffix})"
     return Path(ev["checkpoint"]).name + suffix
 
 
@@ -209,6 +210,9 @@ def training_table(evals: list[dict]) -> str:
         if rec.get("init_from"):  # a link of the training chain: the chain's totals too
             steps += f" ({chain_steps(rec)} in the chain)"
             times += f"; {chain_train_s(rec) / 3600:.1f} h in the chain"
+        if rec.get("averaged"):  # trainer average: the mean of these checkpoints' weights
+            averaged = ", ".join(map(str, rec["averaged"]["steps"]))
+            steps += f"; weights averaged over steps {averaged}"
         device = rec.get("device", "-") + (" (bf16 autocast)" if rec.get("amp") else "")
         episodes = str(rec.get("episodes", "-"))
         if rec.get("failed_episodes_left_out"):

@@ -226,6 +226,11 @@ class ScriptedOperator:
             if stop_at == "press":
                 return Outcome.SUCCESS
             start_at = "press"
+            if watch:  # look at it in the hand: a leaning bottle is picked leaning, and a
+                # press would turn it over (the takeover A/B's one loss, docs/RESULTS.md)
+                start_at = in_hand_stage(self._bottle(self.truth()).tilt_deg)
+                if start_at != "press":
+                    log.info("picked, but not lying in the hand: setting it down")
         if start_at == "press":
             # The edge as the eyes place it: alignment against a visible edge is easy;
             # the table's height is what the eyes cannot judge to a centimetre.
@@ -575,8 +580,8 @@ def takeover_stage(truth: SimTruth, handback: bool = False) -> str:
         start = ("place" if tilt < 15 else "press") if held else "pick"
     elif held and lying and contact_force(truth, "bottle_0", "table") > 0.0:
         start = "pick"  # a policy's grip on a bottle it never lifted: grasp it afresh
-    elif held:  # lying in the hand: press it; half turned or upside down: set it down
-        start = "press" if lying else "place"
+    elif held:
+        start = in_hand_stage(tilt)
     elif tilt <= PLACE_TILT and bottle.position[2] > TABLE_Z:
         start = "release"  # standing: the policy did it; only the hand is in the way
     else:
@@ -585,6 +590,13 @@ def takeover_stage(truth: SimTruth, handback: bool = False) -> str:
              np.round(bottle.position, 3).tolist(), tilt,
              "in the hand" if held else "not held")  # fmt: skip
     return start
+
+
+def in_hand_stage(tilt_deg: float) -> str:
+    """What a held, lifted bottle needs: lying in the hand, the press; at any other tilt
+    (half turned, leaning, upside down), to be set down, where it stands or lies to be
+    picked again."""
+    return "press" if abs(tilt_deg - 90.0) <= LYING_IN_HAND_DEG else "place"
 
 
 def _axis(quat) -> np.ndarray:
