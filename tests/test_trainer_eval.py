@@ -335,3 +335,12 @@ def test_a_chain_links_policy_row_counts_the_whole_chain():
     ev["training"].update(step=4500, train_s=23252.2, init_from={"step": 200, "train_s": 6036.6})
     policies = results_markdown([ev], None).split("## Policies")[1].split("##")[0]
     assert "| 4500 (4700 in the chain) | 6.5 h / 3.5 h; 8.1 h in the chain |" in policies
+
+
+def test_an_averaged_policy_is_named_and_its_steps_listed():
+    ev = _ev("ftact", "trained", [0, 1], [True, False])
+    ev["training"]["averaged"] = {"steps": [600, 1000], "checkpoints": ["a", "b"]}
+    text = results_markdown([ev], None)
+    assert "| FTACT (small, averaged) | trained |" in text
+    policies = text.split("## Policies")[1].split("##")[0]
+    assert "| 10000; weights averaged over steps 600, 1000 |" in policies
