@@ -55,23 +55,22 @@ def average_checkpoints(checkpoints: list[Path], out: Path, replace: bool = Fals
                 raise ValueError(f"{c / name} differs from {newest / name}: not the same run")
 
     total: dict[str, torch.Tensor] = {}
-    kept: dict[str, torch.Tensor] = {}
+    keys: set[str] | None = None
     for c in checkpoints:
         weights = load_file(c / WEIGHTS)
-        if total and set(weights) != set(total) | set(kept):
+        if keys is not None and set(weights) != keys:
             raise ValueError(f"{c / WEIGHTS} holds other tensors than {checkpoints[0] / WEIGHTS}")
+        keys = set(weights)
+        if c == newest:
+            last = weights  # its dtypes, and its counters and indices as they are
         for k, v in weights.items():
             if not v.is_floating_point():
-                kept[k] = v  # counters and indices: the newest one's (below)
-            elif k in total:
-                if v.shape != total[k].shape:
-                    raise ValueError(f"{k}: shape {tuple(v.shape)} in {c}, not as in the others")
-                total[k] += v.to(torch.float64)
-            else:
-                total[k] = v.to(torch.float64)
-    kept.update({k: v for k, v in load_file(newest / WEIGHTS).items() if k in kept})
-    dtypes = {k: v.dtype for k, v in load_file(newest / WEIGHTS).items()}
-    mean = {k: (v / len(checkpoints)).to(dtypes[k]).contiguous() for k, v in total.items()}
+                continue
+            if k in total and v.shape != total[k].shape:
+                raise ValueError(f"{k}: shape {tuple(v.shape)} in {c}, not as in the others")
+            total[k] = total[k] + v.to(torch.float64) if k in total else v.to(torch.float64)
+    mean = {k: (v / len(checkpoints)).to(last[k].dtype).contiguous() for k, v in total.items()}
+    kept = {k: v for k, v in last.items() if not v.is_floating_point()}
 
     tmp = partial_copy(newest, next(iter(runs)), out)
     save_file({**mean, **kept}, tmp / WEIGHTS, metadata={"format": "pt"})
