@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import psutil
 import pytest
 
@@ -297,6 +298,31 @@ def test_probe_swaps_inputs_per_stage(checkpoint, tmp_path):
     assert sum(s["frames"] for s in result["stages"].values()) >= 10
     for s in result["stages"].values():  # an FTACT checkpoint: the wrench was swapped too
         assert min(s["policy_l1"], s["other_images_l1"], s["other_wrench_l1"]) >= 0
+    assert "median first-action jump" in proc.stdout  # and its force swept
+    assert set(result["force_sweep"]) == set(result["stages"])
+    for s in result["force_sweep"].values():
+        assert s["forces_n"] == [0.0, 22.0, 45.0, 90.0, 150.0]
+        assert all(j >= 0 for j in s["jump_rad_median"])
+        assert all(0 <= o <= 1 for o in s["over_limit"])
+
+
+def test_force_sweep_sets_the_force_and_measures_the_chunk_checks_jump():
+    from trainer.probe import first_jump, with_force
+
+    state = np.zeros(16, np.float32)
+    state[:10] = 0.1
+    state[10:13] = [3.0, 0.0, 4.0]  # 5 N
+    st = with_force(state, 50.0)
+    assert np.allclose(st[10:13], [30.0, 0.0, 40.0]) and np.array_equal(st[:10], state[:10])
+    assert np.array_equal(st[13:], state[13:]) and state[10] == 3.0  # a copy
+    quiet = state.copy()
+    quiet[10:13] = [0.2, 0.0, 0.0]  # no direction to keep: up
+    assert np.allclose(with_force(quiet, 7.0)[10:13], [0.0, 0.0, 7.0])
+    chunk = np.full((5, 10), 0.1)
+    chunk[0, 2] = 0.8  # arm_2 jumps 0.7 rad
+    chunk[0, 9] = 5.0  # a finger is not the check's business
+    chunk[1, 3] = 9.0  # nor a later action
+    assert first_jump(chunk, state[:10]) == pytest.approx(0.7)
 
 
 def _ev(variant: str, split: str, seeds: list[int], wins: list[bool]) -> dict:

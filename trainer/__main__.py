@@ -392,12 +392,21 @@ def probe_cmd(
     every: Annotated[int, typer.Option(help="Frames between samples.")] = 25,
     out: Annotated[Path | None, typer.Option(help="Also write the result as JSON.")] = None,
     repo_id: Annotated[str, typer.Option(help="The dataset's repo id.")] = "local/pnr",
+    forces: Annotated[
+        str,
+        typer.Option(
+            help="FTACT: force sweep, newtons (comma-separated; empty for none): how far "
+            "the first action jumps when the wrench grows to each."
+        ),
+    ] = "0,22,45,90,150",
 ) -> None:
     """What a checkpoint relies on per stage: its action error with images or wrench
-    taken from another episode, against repeating the current joints."""
+    taken from another episode, against repeating the current joints; and for FTACT,
+    how far its first action jumps when the force grows beyond what a stage saw."""
     from rich.progress import Progress
 
-    from trainer.probe import ProbeRequest, probe, probe_table
+    from services.policy_server.settings import PolicyServerSettings
+    from trainer.probe import ProbeRequest, probe, probe_table, sweep_table
 
     if not (checkpoint / "config.json").is_file():
         raise typer.BadParameter(f"no checkpoint at {checkpoint} (config.json missing)")
@@ -406,7 +415,19 @@ def probe_cmd(
     if episodes < 1 or every < 1:
         raise typer.BadParameter("--episodes and --every must be >= 1")
     setup_logging("warning")
-    req = ProbeRequest(checkpoint, dataset, episodes, every, repo_id=repo_id)
+    try:
+        sweep = tuple(float(f) for f in forces.split(",") if f.strip())
+    except ValueError:
+        raise typer.BadParameter(f"--forces {forces!r}: newtons, comma-separated") from None
+    req = ProbeRequest(
+        checkpoint,
+        dataset,
+        episodes,
+        every,
+        repo_id=repo_id,
+        forces=sweep,
+        max_jump=PolicyServerSettings.model_fields["max_jump_rad"].default,
+    )
     with Progress(transient=True) as bar:
         task = bar.add_task("probing", total=None)
         try:
@@ -417,6 +438,8 @@ def probe_cmd(
             typer.echo(f"trainer probe: {err}", err=True)
             raise typer.Exit(2) from None
     typer.echo(probe_table(result))
+    if result["force_sweep"]:
+        typer.echo("\n" + sweep_table(result))
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(result, indent=2))

@@ -9,6 +9,12 @@ actions (mean L1 over joints: rad, and m for the rail and fingers) grows says ho
 much the policy uses that input in that stage; "hold" (repeat the current joints) is
 the error of a policy that learned nothing. This is how the question "is vision
 ambiguous where the paper says F/T helps?" gets a number per stage.
+
+The force sweep (FTACT) asks what a wrench the stage never saw does: each frame again
+with its force set to F newtons (along its own direction, or up when it has none), and
+how far the chunk's first action then jumps from the robot's joints, the policy
+server's chunk check (a jump over its limit is an invalid chunk). A policy that took
+force as the cue for the press jumps toward the press when its pick meets the table.
 """
 
 from __future__ import annotations
@@ -32,6 +38,23 @@ class ProbeRequest:
     horizon: int = 10  # actions of each chunk compared (0.2 s at 50 Hz)
     seed: int = 0
     repo_id: str = "local/pnr"
+    forces: tuple[float, ...] = (0.0, 22.0, 45.0, 90.0, 150.0)  # newtons; () for none
+    max_jump: float = 0.6  # the policy server's limit (PNR_POLICY_MAX_JUMP_RAD)
+
+
+def first_jump(chunk: np.ndarray, joints: np.ndarray) -> float:
+    """The chunk check's measure: the first action's largest move of rail and arm."""
+    return float(np.max(np.abs(chunk[0, :8] - joints[:8])))
+
+
+def with_force(state: np.ndarray, newtons: float) -> np.ndarray:
+    """The ftact state with its force set to `newtons` along its own direction."""
+    st = state.copy()
+    f = st[10:13]
+    norm = float(np.linalg.norm(f))
+    direction = f / norm if norm > 1.0 else np.array([0.0, 0.0, 1.0], np.float32)
+    st[10:13] = direction * newtons
+    return st
 
 
 def probe(req: ProbeRequest, progress=None) -> dict:
@@ -72,7 +95,9 @@ def probe(req: ProbeRequest, progress=None) -> dict:
         return out[0, : req.horizon].numpy()
 
     rows: dict[str, list[list[float]]] = {}
+    sweeps: dict[str, list[list[float]]] = {}
     for n, i in enumerate(frames):
+        name = STAGE_NAMES.get(int(stage[i]), str(stage[i]))
         target = action[i : i + req.horizon]
         same_stage = np.flatnonzero((stage == stage[i]) & (episode != episode[i]))
         j = int(rng.choice(same_stage)) if len(same_stage) else i
@@ -92,7 +117,11 @@ def probe(req: ProbeRequest, progress=None) -> dict:
             st = state[i].copy()
             st[WRENCH] = state[j, WRENCH]
             errs[2] = err(predict(frame, st))
-        rows.setdefault(STAGE_NAMES.get(int(stage[i]), str(stage[i])), []).append(errs)
+            jumps = [
+                first_jump(predict(frame, with_force(state[i], f)), state[i]) for f in req.forces
+            ]
+            sweeps.setdefault(name, []).append([float(np.linalg.norm(state[i, 10:13]))] + jumps)
+        rows.setdefault(name, []).append(errs)
         if progress:
             progress(n + 1, len(frames))
     stages = {}
@@ -105,6 +134,15 @@ def probe(req: ProbeRequest, progress=None) -> dict:
             "other_wrench_l1": None if np.isnan(e[:, 2]).all() else float(e[:, 2].mean()),
             "hold_l1": float(e[:, 3].mean()),
         }
+    force_sweep = {}
+    for name, sw in sweeps.items():
+        e = np.asarray(sw)
+        force_sweep[name] = {
+            "recorded_force_n_max": float(e[:, 0].max()),
+            "forces_n": list(req.forces),
+            "jump_rad_median": np.median(e[:, 1:], axis=0).tolist(),
+            "over_limit": (e[:, 1:] > req.max_jump).mean(axis=0).tolist(),
+        }
     return {
         "checkpoint": str(Path(req.checkpoint).resolve()),
         "dataset": str(Path(req.dataset).resolve()),
@@ -112,6 +150,8 @@ def probe(req: ProbeRequest, progress=None) -> dict:
         "horizon": req.horizon,
         "labels": labels,
         "stages": stages,
+        "max_jump_rad": req.max_jump,
+        "force_sweep": force_sweep,
     }
 
 
@@ -131,4 +171,26 @@ def probe_table(result: dict) -> str:
             f"{'-' if wrench is None else f'{wrench:.4f} ({wrench / base:.2f}x)'} | "
             f"{s['hold_l1']:.4f} |"
         )
+    return "\n".join(lines)
+
+
+def sweep_table(result: dict) -> str:
+    """The force sweep per stage: median first-action jump, and the share over the limit."""
+    sweep = result.get("force_sweep") or {}
+    if not sweep:
+        return ""
+    forces = next(iter(sweep.values()))["forces_n"]
+    lines = [
+        "| stage | recorded force (max) | "
+        + " | ".join(f"{f:g} N" for f in forces)
+        + f" |  (median first-action jump, rad; share over {result['max_jump_rad']:g})",
+        "|---" * (len(forces) + 2) + "|",
+    ]
+    known = [n for n in STAGE_NAMES.values() if n in sweep]
+    for name in known + [n for n in sweep if n not in known]:
+        s = sweep[name]
+        cells = [
+            f"{j:.2f} ({o:.0%})" for j, o in zip(s["jump_rad_median"], s["over_limit"], strict=True)
+        ]
+        lines.append(f"| {name} | {s['recorded_force_n_max']:.0f} N | " + " | ".join(cells) + " |")
     return "\n".join(lines)
