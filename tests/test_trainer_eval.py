@@ -306,6 +306,14 @@ def test_probe_swaps_inputs_per_stage(checkpoint, tmp_path):
         assert all(0 <= o <= 1 for o in s["over_limit"])
 
 
+def test_probe_without_forces_sweeps_nothing(checkpoint):
+    from trainer.probe import ProbeRequest, probe, sweep_table
+
+    dataset = checkpoint.parents[3] / "ds"
+    result = probe(ProbeRequest(checkpoint, dataset, episodes=1, every=20, forces=()))
+    assert result["stages"] and result["force_sweep"] == {} and sweep_table(result) == ""
+
+
 def test_force_sweep_sets_the_force_and_measures_the_chunk_checks_jump():
     from trainer.probe import first_jump, with_force
 

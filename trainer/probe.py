@@ -117,6 +117,7 @@ def probe(req: ProbeRequest, progress=None) -> dict:
             st = state[i].copy()
             st[WRENCH] = state[j, WRENCH]
             errs[2] = err(predict(frame, st))
+        if uses_wrench and req.forces:
             jumps = [
                 first_jump(predict(frame, with_force(state[i], f)), state[i]) for f in req.forces
             ]
