@@ -42,7 +42,12 @@ def render_jpeg(renderer, data, cams: tuple[str, ...], quality: int) -> bytes | 
     return buf.tobytes() if ok else None
 
 
-def _worker(conn, stream: str, xml: str, endpoint_cfg: dict, key: str, quality: int) -> None:
+def _worker(
+    conn, parent: int, stream: str, xml: str, endpoint_cfg: dict, key: str, quality: int
+) -> None:
+    from deploy.children import die_outright_with
+
+    die_outright_with(parent)  # a start-up killed with the robot must not outlive it
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.nice(10)  # the physics/publishing process must win the CPU over rendering
     import mujoco
@@ -109,7 +114,7 @@ class CameraWorker:
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(
             target=_worker,
-            args=(child, stream, xml, zenoh_cfg, key, quality),
+            args=(child, os.getpid(), stream, xml, zenoh_cfg, key, quality),
             name=f"render-{stream}",
             daemon=True,
         )

@@ -89,6 +89,52 @@ def test_sigkill_leaves_no_child_behind(what, tmp_path, checkpoint):
             proc.kill()
 
 
+HELPER = """
+import multiprocessing as mp, os, time
+from deploy.children import die_outright_with
+
+def helper(parent):
+    die_outright_with(parent)
+    time.sleep(600)
+
+if __name__ == "__main__":
+    p = mp.get_context("fork").Process(target=helper, args=(os.getpid(),))
+    p.start()
+    print(p.pid, flush=True)
+    time.sleep(600)
+"""
+
+
+def test_a_worker_that_dies_with_its_parent_goes_when_the_parent_is_killed(tmp_path):
+    script = tmp_path / "parent.py"
+    script.write_text(HELPER)
+    parent = subprocess.Popen([sys.executable, str(script)], cwd=ROOT, stdout=subprocess.PIPE,
+                              env={**os.environ, "PYTHONPATH": str(ROOT)}, text=True)  # fmt: skip
+    try:
+        helper = psutil.Process(int(parent.stdout.readline()))
+        time.sleep(0.5)
+        assert helper.is_running() and _status(helper) != "zombie"
+        parent.kill()
+        parent.wait(10)
+        gone, _ = psutil.wait_procs([helper], timeout=10)
+        assert gone or _status(helper) in ("zombie", "gone"), "the helper outlived its parent"
+    finally:
+        parent.kill()
+        try:
+            helper.kill()
+        except (psutil.Error, NameError):
+            pass
+
+
+def test_a_worker_whose_parent_is_already_gone_exits_at_once():
+    proc = subprocess.run(
+        [sys.executable, "-c", "from deploy.children import die_outright_with\n"
+         "die_outright_with(1)\nprint('still here')"],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 0 and "still here" not in proc.stdout
+
+
 def test_an_eval_that_fails_after_its_stack_started_stops_it(tmp_path, checkpoint):
     import shutil
 
