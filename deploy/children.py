@@ -50,19 +50,6 @@ def die_outright_with_parent() -> None:
         _libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
 
 
-def die_outright_with(parent: int) -> None:
-    """For a helper with nothing to save that a process started itself (a multiprocessing
-    worker, not popen): SIGKILL when `parent` (its pid) dies, and exit now if it is
-    already gone. Such a helper otherwise notices its parent only through a pipe it has
-    not yet read, so one killed during start-up (a Zenoh session opening to a router that
-    died with it) would stay."""
-    if _libc is None:
-        return
-    _libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != parent:  # the parent died before the prctl took effect
-        os._exit(0)
-
-
 def popen(argv: list[str], own_group: bool = False, **kwargs) -> subprocess.Popen:
     """subprocess.Popen whose child gets SIGTERM when this process dies; `own_group`
     puts it in a session of its own (a Ctrl-C in the terminal reaches only us), whose

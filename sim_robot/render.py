@@ -45,7 +45,7 @@ def render_jpeg(renderer, data, cams: tuple[str, ...], quality: int) -> bytes | 
 def _worker(
     conn, parent: int, stream: str, xml: str, endpoint_cfg: dict, key: str, quality: int
 ) -> None:
-    from deploy.children import die_outright_with
+    from services.fabric.cli import die_outright_with, exit_within
 
     die_outright_with(parent)  # a start-up killed with the robot must not outlive it
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -54,7 +54,6 @@ def _worker(
 
     from schemas import CompressedImage
     from services.fabric import TypedPublisher, ZenohSettings, open_session
-    from services.fabric.cli import exit_within
 
     session = open_session(ZenohSettings(**endpoint_cfg))
     import zenoh

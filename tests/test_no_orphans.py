@@ -91,7 +91,7 @@ def test_sigkill_leaves_no_child_behind(what, tmp_path, checkpoint):
 
 HELPER = """
 import multiprocessing as mp, os, time
-from deploy.children import die_outright_with
+from services.fabric.cli import die_outright_with
 
 def helper(parent):
     die_outright_with(parent)
@@ -128,7 +128,7 @@ def test_a_worker_that_dies_with_its_parent_goes_when_the_parent_is_killed(tmp_p
 
 def test_a_worker_whose_parent_is_already_gone_exits_at_once():
     proc = subprocess.run(
-        [sys.executable, "-c", "from deploy.children import die_outright_with\n"
+        [sys.executable, "-c", "from services.fabric.cli import die_outright_with\n"
          "die_outright_with(1)\nprint('still here')"],
         cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip

@@ -3,10 +3,12 @@ flags, logging, and running until SIGINT/SIGTERM."""
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import math
 import os
 import signal
+import sys
 import threading
 from typing import Annotated, Protocol
 
@@ -27,6 +29,8 @@ RobotIdOpt = Annotated[str | None, typer.Option("--robot-id", help="Robot id (de
 ConfigOpt = Annotated[
     str | None, typer.Option("--config", help="Settings file (TOML or JSON) for this process.")
 ]
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
 LogLevelOpt = Annotated[
     str | None, typer.Option("--log-level", help="debug, info, warning, error (default info).")
 ]
@@ -67,6 +71,19 @@ def exit_within(deadline_s: float = 5.0) -> None:
     if threading.current_thread() is threading.main_thread():  # signal.signal's rule
         signal.signal(signal.SIGALRM, signal.SIG_DFL)
     signal.alarm(math.ceil(deadline_s) + 2)
+
+
+def die_outright_with(parent: int) -> None:
+    """For a helper with nothing to save that a process started itself (a multiprocessing
+    worker, not deploy.children.popen): SIGKILL when `parent` (its pid) dies, and exit now
+    if it is already gone. Such a helper otherwise notices its parent only through a pipe
+    it has not yet read, so one killed during start-up (a Zenoh session opening to a
+    router that died with it) would stay. Linux only (prctl); elsewhere a no-op."""
+    if not sys.platform.startswith("linux"):
+        return
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent:  # the parent died before the prctl took effect
+        os._exit(0)
 
 
 def raise_interrupt(signum: int, _frame=None) -> None:
