@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import psutil
@@ -315,7 +316,9 @@ def test_probe_without_forces_sweeps_nothing(checkpoint):
 
 
 def test_force_sweep_sets_the_force_and_measures_the_chunk_checks_jump():
-    from trainer.probe import first_jump, with_force
+    from services.policy_server.chunks import first_action_jump
+    from services.policy_server.settings import PolicyServerSettings
+    from trainer.probe import ProbeRequest, with_force
 
     state = np.zeros(16, np.float32)
     state[:10] = 0.1
@@ -330,7 +333,9 @@ def test_force_sweep_sets_the_force_and_measures_the_chunk_checks_jump():
     chunk[0, 2] = 0.8  # arm_2 jumps 0.7 rad
     chunk[0, 9] = 5.0  # a finger is not the check's business
     chunk[1, 3] = 9.0  # nor a later action
-    assert first_jump(chunk, state[:10]) == pytest.approx(0.7)
+    assert first_action_jump(chunk, state[:10]) == pytest.approx(0.7)
+    shipped = PolicyServerSettings.model_fields["max_jump_rad"].default
+    assert ProbeRequest(Path("c"), Path("d")).max_jump == shipped  # the server's limit
 
 
 def _ev(variant: str, split: str, seeds: list[int], wins: list[bool]) -> dict:

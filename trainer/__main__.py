@@ -405,7 +405,6 @@ def probe_cmd(
     how far its first action jumps when the force grows beyond what a stage saw."""
     from rich.progress import Progress
 
-    from services.policy_server.settings import PolicyServerSettings
     from trainer.probe import ProbeRequest, probe, probe_table, sweep_table
 
     if not (checkpoint / "config.json").is_file():
@@ -419,15 +418,7 @@ def probe_cmd(
         sweep = tuple(float(f) for f in forces.split(",") if f.strip())
     except ValueError:
         raise typer.BadParameter(f"--forces {forces!r}: newtons, comma-separated") from None
-    req = ProbeRequest(
-        checkpoint,
-        dataset,
-        episodes,
-        every,
-        repo_id=repo_id,
-        forces=sweep,
-        max_jump=PolicyServerSettings.model_fields["max_jump_rad"].default,
-    )
+    req = ProbeRequest(checkpoint, dataset, episodes, every, repo_id=repo_id, forces=sweep)
     with Progress(transient=True) as bar:
         task = bar.add_task("probing", total=None)
         try:

@@ -19,7 +19,7 @@ force as the cue for the press jumps toward the press when its pick meets the ta
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,13 @@ import numpy as np
 STAGE_NAMES = {0: "pick", 1: "press", 2: "place", 3: "done"}
 IMAGES = "observation.images."
 WRENCH = slice(10, 16)  # observation.state of the ftact layout: 10 joints + 6 wrench
+
+
+def server_limit() -> float:
+    """The policy server's chunk limit as it ships (PNR_POLICY_MAX_JUMP_RAD's default)."""
+    from services.policy_server.settings import PolicyServerSettings
+
+    return PolicyServerSettings.model_fields["max_jump_rad"].default
 
 
 @dataclass
@@ -39,12 +46,7 @@ class ProbeRequest:
     seed: int = 0
     repo_id: str = "local/pnr"
     forces: tuple[float, ...] = (0.0, 22.0, 45.0, 90.0, 150.0)  # newtons; () for none
-    max_jump: float = 0.6  # the policy server's limit (PNR_POLICY_MAX_JUMP_RAD)
-
-
-def first_jump(chunk: np.ndarray, joints: np.ndarray) -> float:
-    """The chunk check's measure: the first action's largest move of rail and arm."""
-    return float(np.max(np.abs(chunk[0, :8] - joints[:8])))
+    max_jump: float = field(default_factory=server_limit)  # rad
 
 
 def with_force(state: np.ndarray, newtons: float) -> np.ndarray:
@@ -62,6 +64,7 @@ def probe(req: ProbeRequest, progress=None) -> dict:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from services.policy_server.checkpoint import LoadedPolicy
+    from services.policy_server.chunks import first_action_jump
 
     policy = LoadedPolicy(req.checkpoint, "cpu")
     ds = LeRobotDataset(req.repo_id, root=req.dataset)
@@ -119,7 +122,8 @@ def probe(req: ProbeRequest, progress=None) -> dict:
             errs[2] = err(predict(frame, st))
         if uses_wrench and req.forces:
             jumps = [
-                first_jump(predict(frame, with_force(state[i], f)), state[i]) for f in req.forces
+                first_action_jump(predict(frame, with_force(state[i], f)), state[i])
+                for f in req.forces
             ]
             sweeps.setdefault(name, []).append([float(np.linalg.norm(state[i, 10:13]))] + jumps)
         rows.setdefault(name, []).append(errs)

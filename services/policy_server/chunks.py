@@ -37,6 +37,12 @@ class ActionSchedule:
         self.chunks.clear()
 
 
+def first_action_jump(actions: np.ndarray, current) -> float:
+    """How far a chunk's first action moves the rail and arm from where they are (rad;
+    the fingers may close far from their position on purpose)."""
+    return float(np.max(np.abs(np.asarray(actions)[0, :8] - np.asarray(current)[:8])))
+
+
 def check_chunk(
     actions: np.ndarray,
     current: np.ndarray,
@@ -57,7 +63,7 @@ def check_chunk(
     if len(bad[0]):
         j = int(bad[1][0])
         return f"joint {j} target {a[bad[0][0], j]:.3f} outside [{low[j]:.2f}, {high[j]:.2f}]"
-    jump = np.abs(a[0, :8] - np.asarray(current)[:8])
-    if np.max(jump) > max_jump:
-        return f"first action jumps {np.max(jump):.2f} rad from the robot (limit {max_jump})"
+    jump = first_action_jump(a, current)
+    if jump > max_jump:
+        return f"first action jumps {jump:.2f} rad from the robot (limit {max_jump})"
     return None
