@@ -307,6 +307,17 @@ def test_probe_swaps_inputs_per_stage(checkpoint, tmp_path):
         assert all(0 <= o <= 1 for o in s["over_limit"])
 
 
+def test_probe_refuses_forces_that_are_not_newtons(checkpoint):
+    dataset = checkpoint.parents[3] / "ds"
+    proc = subprocess.run(
+        [sys.executable, "-m", "trainer", "probe", "--checkpoint", str(checkpoint),
+         "--dataset", str(dataset), "--forces", "0,lots"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+        env={**os.environ, "COLUMNS": "200"},  # the error box unwrapped
+    )  # fmt: skip
+    assert proc.returncode == 2 and "newtons, comma-separated" in proc.stderr
+
+
 def test_probe_without_forces_sweeps_nothing(checkpoint):
     from trainer.probe import ProbeRequest, probe, sweep_table
 
