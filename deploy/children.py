@@ -20,8 +20,9 @@ import subprocess
 import sys
 from collections.abc import Callable
 
-PR_SET_PDEATHSIG = 1
-PR_GET_PDEATHSIG = 2
+from services.fabric.cli import PR_GET_PDEATHSIG, PR_SET_PDEATHSIG, die_outright_with_parent
+
+__all__ = ["PR_GET_PDEATHSIG", "die_outright_with_parent", "kill_group", "popen", "stop"]
 _libc = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
 
 
@@ -35,19 +36,6 @@ def _die_with(parent: int):
             os.kill(os.getpid(), signal.SIGTERM)
 
     return set_death_signal
-
-
-def die_outright_with_parent() -> None:
-    """For a child with nothing to save (the embedded router): if it was started to die
-    with its parent (popen below), make that death SIGKILL. A SIGTERM handler needs the
-    interpreter, which native code holding the GIL can keep from running (a Zenoh close
-    while every client goes at once, zenoh-python #434); SIGKILL needs nothing. A process
-    started by hand (no death signal) is left as it is."""
-    if _libc is None:
-        return
-    current = ctypes.c_int(0)
-    if _libc.prctl(PR_GET_PDEATHSIG, ctypes.byref(current), 0, 0, 0) == 0 and current.value:
-        _libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
 
 
 def popen(argv: list[str], own_group: bool = False, **kwargs) -> subprocess.Popen:

@@ -6,9 +6,8 @@ import logging
 import signal
 import threading
 
-from deploy.children import die_outright_with_parent
 from services.fabric import ZenohSettings, declare_alive, open_session
-from services.fabric.cli import exit_within
+from services.fabric.cli import die_outright_with_parent, exit_within
 
 log = logging.getLogger(__name__)
 

@@ -165,9 +165,9 @@ def test_an_eval_that_fails_after_its_stack_started_stops_it(tmp_path, checkpoin
 
 
 PEEK = (
-    "import ctypes, signal; from deploy.children import PR_GET_PDEATHSIG, _libc, "
+    "import ctypes, signal; from services.fabric.cli import PR_GET_PDEATHSIG, "
     "die_outright_with_parent; die_outright_with_parent(); v = ctypes.c_int(0); "
-    "_libc.prctl(PR_GET_PDEATHSIG, ctypes.byref(v), 0, 0, 0); print(v.value)"
+    "ctypes.CDLL(None).prctl(PR_GET_PDEATHSIG, ctypes.byref(v), 0, 0, 0); print(v.value)"
 )
 
 

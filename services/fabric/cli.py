@@ -30,6 +30,7 @@ ConfigOpt = Annotated[
     str | None, typer.Option("--config", help="Settings file (TOML or JSON) for this process.")
 ]
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
+PR_GET_PDEATHSIG = 2
 
 LogLevelOpt = Annotated[
     str | None, typer.Option("--log-level", help="debug, info, warning, error (default info).")
@@ -84,6 +85,22 @@ def die_outright_with(parent: int) -> None:
     ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     if os.getppid() != parent:  # the parent died before the prctl took effect
         os._exit(0)
+
+
+def die_outright_with_parent() -> None:
+    """For a child with nothing to save (the embedded router, the teleop bridge): if it
+    was started to die with its parent (deploy.children.popen), make that death SIGKILL.
+    A SIGTERM handler needs the interpreter, which native code holding the GIL can keep
+    from running (a Zenoh close or query while every client goes at once, zenoh-python
+    #434): CI saw a teleop bridge stay 60 s after `recorder collect` was SIGKILLed
+    (2026-12-24). SIGKILL needs nothing. A process started by hand (no death signal,
+    docker-compose) is left as it is. Linux only (prctl); elsewhere a no-op."""
+    if not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    current = ctypes.c_int(0)
+    if libc.prctl(PR_GET_PDEATHSIG, ctypes.byref(current), 0, 0, 0) == 0 and current.value:
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
 
 
 def raise_interrupt(signum: int, _frame=None) -> None:

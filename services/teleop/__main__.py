@@ -17,6 +17,7 @@ from services.fabric.cli import (
     LogLevelOpt,
     ModeOpt,
     RobotIdOpt,
+    die_outright_with_parent,
     serve,
     setup_logging,
     zenoh_overrides,
@@ -39,6 +40,8 @@ def main(
     log_level: LogLevelOpt = None,
 ) -> None:
     """Run the teleop bridge until SIGINT/SIGTERM."""
+    # nothing to save: the recorder closes a session's file itself when the stack goes
+    die_outright_with_parent()
     from services.teleop.bridge import TeleopBridge
     from services.teleop.settings import TeleopSettings
 
