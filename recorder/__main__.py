@@ -165,7 +165,11 @@ def collect(
     ] = None,
     mistake: Annotated[
         str | None,
-        typer.Option(help="Failed demonstrations on purpose: miss, drop or shallow."),
+        typer.Option(
+            help="Failed demonstrations on purpose: miss, drop or shallow; deep comes down "
+            "into the table, marks that moment and recovers from it (a recovery to learn "
+            "from: convert with --from-mark)."
+        ),
     ] = None,
     variation: Annotated[
         str,
@@ -237,6 +241,14 @@ def convert(
         typer.Option(min=1, help="Finalize the dataset every N episodes: a kill loses at most N."),
     ] = 20,
     progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
+    from_mark: Annotated[
+        bool,
+        typer.Option(
+            "--from-mark",
+            help="Start an episode the operator marked (menu) at its first mark: what came "
+            "before is a mistake made on purpose (collect --mistake deep).",
+        ),
+    ] = False,
 ) -> None:
     """Convert MCAP episodes to a LeRobotDataset v3.0 at 50 fps (zero-order hold).
 
@@ -269,6 +281,7 @@ def convert(
         robot_id=robot_id,
         progress=progress,
         checkpoint_every=checkpoint_every,
+        from_mark=from_mark,
     )
     try:
         report = do_convert(episodes, opts)

@@ -54,6 +54,8 @@ class Episode:
     truth: Stream  # SimTruth (may be empty: real robots have none)
     task: str
     description: s.RobotDescription | None = None  # the robot's, as recorded with it
+    # the JointState stamps at which the operator marked a moment (menu), in order
+    marks: list[int] = field(default_factory=list)
 
 
 def recorded_description(f: McapFile) -> s.RobotDescription | None:
@@ -139,8 +141,17 @@ def _read_episode(f: McapFile, meta_all: dict, robot_id: str | None) -> Episode:
         keys.status(rid): ("status", s.RobotStatus),
     }
     raw: dict[str, list[tuple[int, object]]] = {name: [] for name, _ in want.values()}
+    session_key = keys.teleop_session(rid)
+    marked_after: list[int] = []  # a mark's place: the JointStates received before it
     try:
         for rec in f.messages():
+            if rec.key == session_key:  # stamped on another clock than a lockstep robot's
+                try:
+                    if s.decode(s.TeleopSession, rec.data).event == s.TeleopEvent.MARK:
+                        marked_after.append(len(raw["joints"]))
+                except s.DecodeError:
+                    pass
+                continue
             hit = want.get(rec.key)
             if hit is None:
                 continue
@@ -159,21 +170,25 @@ def _read_episode(f: McapFile, meta_all: dict, robot_id: str | None) -> Episode:
         items = sorted(raw[name], key=lambda x: x[0])
         return Stream(np.array([t for t, _ in items], dtype=np.int64), [m for _, m in items])
 
+    joints = stream("joints")
     return Episode(
         path=f.path,
         metadata=meta,
-        joints=stream("joints"),
+        joints=joints,
         wrench=stream("wrench"),
         commands=owned_commands(stream("commands"), stream("status")),
         images={c: stream(c) for c in CAMERAS},
         truth=stream("truth"),
         task=meta.get("task") or DEFAULT_TASK,
         description=recorded_description(f),
+        marks=[int(joints.stamps[n]) for n in marked_after if n < len(joints.stamps)],
     )
 
 
-def align(ep: Episode, max_gap_ms: float = 250.0) -> Aligned:
-    """Zero-order-hold indices for every kept tick; EpisodeError if a stream is missing."""
+def align(ep: Episode, max_gap_ms: float = 250.0, from_mark: bool = False) -> Aligned:
+    """Zero-order-hold indices for every kept tick; EpisodeError if a stream is missing.
+    `from_mark`: an episode the operator marked starts at its first mark (what came
+    before is a mistake made on purpose, `recorder collect --mistake deep`)."""
     required = {
         "joints": ep.joints,
         "wrench": ep.wrench,
@@ -193,6 +208,8 @@ def align(ep: Episode, max_gap_ms: float = 250.0) -> Aligned:
     first = int(np.argmax(have_all & answered)) if np.any(have_all & answered) else None
     if first is None:
         raise EpisodeError("no tick has every stream and a command")
+    if from_mark and ep.marks:
+        first = max(first, int(np.searchsorted(ticks, ep.marks[0], side="left")))
     last = len(ticks) - 1 - int(np.argmax(answered[::-1]))
     if last < first:
         raise EpisodeError("no commanded ticks")

@@ -66,6 +66,9 @@ class ConvertOptions:
     # Finalize (recorder.checkpoint) every this many episodes: a kill loses at most these.
     # Each finalize starts new parquet and video files; 20 keeps 400 episodes in 20 of each.
     checkpoint_every: int = 20
+    # An episode the operator marked starts at its first mark: the part before it is a
+    # mistake made on purpose (`recorder collect --mistake deep`), not to be imitated.
+    from_mark: bool = False
 
 
 @dataclass
@@ -267,7 +270,7 @@ class Converter:
             return FileResult(path, "already", "already in the dataset")
         try:
             ep = load_episode(path, self.opts.robot_id)
-            al = align(ep, self.opts.max_gap_ms)
+            al = align(ep, self.opts.max_gap_ms, self.opts.from_mark)
             labels = label_episode(ep, al)
         except EpisodeError as err:
             return FileResult(path, "skipped", str(err))
@@ -348,6 +351,7 @@ class Converter:
             "sha256": sha,
             "frames": len(al),
             "trimmed_ticks": al.trimmed,
+            "from_mark": bool(self.opts.from_mark and ep.marks),
             "session_id": m.get("session_id"),
             "robot_id": m.get("robot_id"),
             "operator": m.get("operator"),

@@ -15,7 +15,7 @@ import numpy as np
 from schemas import CONTROL_PERIOD_S, Wrench
 
 TICK = CONTROL_PERIOD_S
-MISTAKES = ("miss", "drop", "shallow")  # see Style.mistake
+MISTAKES = ("miss", "drop", "shallow", "deep")  # see Style.mistake
 CONTACT_N = 3.0  # a rise of |F| over the resting load that means "touching"
 PRESS_DONE_FRACTION = 0.15  # the press has turned the bottle when its push fell to this
 PRESS_DONE_N = 2.5  # ... or to this, whichever is larger
@@ -110,6 +110,7 @@ class Hand:
     engage: bool = True
     a: bool = False
     b: bool = False
+    menu: bool = False
 
 
 @dataclass
@@ -123,7 +124,10 @@ class Style:
     tremor: float  # m, the hand's slow sway (standard deviation per axis)
     # A deliberate failure, for failed demonstrations (detector tests, negative data):
     # "miss" grasps 6 cm beside the bottle, "drop" opens the hand mid-press, "shallow"
-    # stops pressing early and places the still tilted bottle.
+    # stops pressing early and places the still tilted bottle; "deep" comes down past
+    # the grasp into the table, pushes, marks the moment (menu) and recovers: lifts off
+    # and picks (only what follows the mark is learnt, HG-DAgger style: `recorder
+    # convert --from-mark`).
     mistake: str | None = None
 
     @classmethod

@@ -179,19 +179,22 @@ class ScriptedOperator:
         start_at: str = "pick",
         stop_at: str | None = None,
         watch: bool = False,
+        hand_free: bool = False,
     ) -> Generator:
         """Yields the hand each tick; returns an Outcome. Reads truth as it goes.
 
         `stop_at` (press or place) ends the plan when that stage is about to begin,
         the bottle in the hand, with SUCCESS: "finish this for me" (a handback).
         `watch` (a takeover): the pick follows the bottle as it comes down to it (a policy
-        may have left it rolling)."""
+        may have left it rolling). `hand_free`: the hand is open and clear above the
+        bottle already; the pick starts from there."""
         sp = style.speed
         truth = self.truth()
         bottle = self._bottle(truth)
         kind = KINDS[bottle.kind]
         if start_at == "pick":
-            if hand.trigger > 0.1 or hand.pos[2] < TABLE_Z + 0.15:  # free the hand first
+            low = hand.trigger > 0.1 or hand.pos[2] < TABLE_Z + 0.15
+            if low and not hand_free:  # free the hand first
                 yield from self._move(hand, hand.pos, hand.yaw, 0.5, trigger=0.0)
                 if hand.pos[2] < TABLE_Z + 0.25:
                     up = hand.pos.copy()
@@ -350,7 +353,7 @@ class ScriptedOperator:
                 ),
                 grip=1.0 if hand.engage else 0.0,
                 trigger=float(np.clip(hand.trigger, 0.0, 1.0)),
-                buttons=VrButtons(engage=hand.engage, a=hand.a, b=hand.b),
+                buttons=VrButtons(engage=hand.engage, a=hand.a, b=hand.b, menu=hand.menu),
                 operator=self.s.operator,
             )
         )
@@ -439,11 +442,50 @@ class ScriptedOperator:
             if not self._wait_owner(self.s.teleop_id()):
                 raise RuntimeError("the teleop bridge did not get control")
         hand.engage = True
+        if style.mistake == "deep" and start_session:
+            return self._deep_episode(hand, style)
         outcome = self.drive(self.plan(hand, style, stop_at=stop_at), hand, style)
         hand.engage = False
         if start_session:
             self._press_button(hand, "a" if outcome == Outcome.SUCCESS else "b")
         return outcome
+
+    def _deep_episode(self, hand: Hand, style: Style) -> Outcome:
+        """The "deep" mistake: a pick that comes down into the table and keeps pushing,
+        then the operator's mark (menu) and the recovery from that contact, a force the
+        scripted pick never makes and where the policies fail (docs/RESULTS.md, "Why
+        the whole task fails at Pick"). One session, so the push is still on at the
+        mark (a new session would hold the arm where it is, and the push is gone);
+        `recorder convert --from-mark` keeps only what follows the mark."""
+        self.drive(self.plan_too_deep(hand, style), hand, style)
+        self._press_button(hand, "menu")
+        outcome = self.drive(self.lift_off_and_pick(hand, style), hand, style)
+        hand.engage = False
+        self._press_button(hand, "a" if outcome == Outcome.SUCCESS else "b")
+        return outcome
+
+    def plan_too_deep(self, hand: Hand, style: Style) -> Generator:
+        """Come down on the bottle as a pick does, but past the grasp point, into the
+        table (depth and miss drawn per episode), and keep pushing there a moment."""
+        sp = style.speed
+        c, yaw = self._grasp_target(style)
+        depth = float(self.rng.uniform(0.015, 0.045))
+        beside = self.rng.uniform(-0.015, 0.015, 2)
+        low = np.array([c[0] + beside[0], c[1] + beside[1], c[2] - depth])
+        yield from self._move(hand, [c[0], c[1], c[2] + style.approach_h], yaw, 1.5 * sp)
+        yield from self._move(hand, low, yaw, 1.0 * sp, trigger=float(self.rng.uniform(0, 0.5)))
+        yield from self._hold(hand, float(self.rng.uniform(0.3, 0.8)))
+        log.info("deep: %.0f mm under the grasp, pushing %.0f N", 1000 * depth,
+                 self.feel.excess())  # fmt: skip
+        return Outcome.FAILURE
+
+    def lift_off_and_pick(self, hand: Hand, style: Style) -> Generator:
+        """What a person who feels the table does: open, come up clear of it, then pick
+        from there (no return to the ready pose)."""
+        up = hand.pos.copy()
+        up[2] = self._grasp_target(style)[0][2] + float(self.rng.uniform(0.03, 0.06))
+        yield from self._move(hand, up, hand.yaw, 0.6 * style.speed, trigger=0.0)
+        return (yield from self.plan(hand, style, hand_free=True))
 
     # ------------------------------------------------------------------ handover
     def _on_handover(self, req: HandoverRequest, _k: str) -> None:

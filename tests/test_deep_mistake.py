@@ -1,0 +1,51 @@
+"""`recorder collect --mistake deep`: a pick that comes down into the table and pushes,
+the operator's mark, and the recovery from that contact (lift off, pick, press, place),
+in one session; `recorder convert --from-mark` keeps only what follows the mark, so the
+dataset starts in the contact and teaches the way out of it. Real stack (lockstep sim,
+cameras), real conversion."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from recorder.align import align, load_episode
+from recorder.collect import collect
+from recorder.convert import ConvertOptions, convert
+from recorder.dataset_format import EPISODES_FILE
+from recorder.mcap_io import read_metadata
+from services.robot_model import RobotModel, ToolIK
+
+
+@pytest.mark.slow
+def test_the_deep_mistake_is_marked_and_only_its_recovery_converted(tmp_path):
+    res = collect(1, "trained", tmp_path / "ep", seed=1003, mistake="deep")
+    assert res[0].outcome == "success", res
+    path = Path(res[0].file)
+    assert read_metadata(path)["episode"]["outcome"] == "success"
+
+    ep = load_episode(path)
+    assert len(ep.marks) == 1
+    whole, recovery = align(ep), align(ep, from_mark=True)
+    assert recovery.ticks[0] >= ep.marks[0] and len(recovery) < len(whole) - 50
+
+    def force(al, k):
+        return float(np.linalg.norm(ep.wrench.values[al.wrench[k]].force))
+
+    def commanded_z(al, k):
+        return float(ik.tool_pose(np.array(ep.commands.values[al.action[k]].position))[0][2])
+
+    ik = ToolIK(RobotModel.cached())
+    rest = np.median([force(whole, k) for k in range(20)])  # the wrist before the pick
+    assert force(recovery, 0) - rest > 30.0, "the recovery does not start in the push"
+    assert max(force(whole, k) for k in range(len(whole))) - rest > 30.0
+    assert commanded_z(recovery, 25) > commanded_z(recovery, 0) + 0.01, "no lift-off first"
+
+    report = convert([path], ConvertOptions(out=tmp_path / "ds", image_size=(48, 64),
+                                            progress=False, from_mark=True))  # fmt: skip
+    assert [r.status for r in report.results] == ["converted"]
+    record = json.loads((tmp_path / "ds" / EPISODES_FILE).read_text().splitlines()[0])
+    assert record["from_mark"] is True and record["frames"] == len(recovery)
