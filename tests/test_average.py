@@ -13,6 +13,7 @@ from safetensors.torch import load_file, save_file
 from tests.test_policy_server import _random_observation
 from tests.test_trainer import _trainer
 from trainer.average import average_checkpoints
+from trainer.chain import read_chain, read_loss
 from trainer.report import training_record
 
 
@@ -62,6 +63,9 @@ def test_the_mean_of_two_checkpoints_loads_and_keeps_the_record(checkpoint, tmp_
     assert record["scenarios"] == training_record(str(late))["scenarios"]
     assert record["averaged"]["steps"] == [10, step]
     assert (out / "loss.csv").is_file()
+    # the chain's curve up to the newest checkpoint, for a run started from the mean
+    own = [(s, loss, 1) for s, loss in read_loss(run) if s <= step]
+    assert own and read_chain(out) == own
 
     # lerobot loads it as a checkpoint, and the policy is the mean, not either input
     pol, newest = LoadedPolicy(out, "cpu"), LoadedPolicy(late, "cpu")

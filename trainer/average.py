@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from trainer.chain import chain_rows, write_chain
 from trainer.export import RECORD, WEIGHTS, partial_copy, swap_in
 
 # files that must be identical across the checkpoints: the policy's shape and the
@@ -72,7 +73,8 @@ def average_checkpoints(checkpoints: list[Path], out: Path, replace: bool = Fals
     mean = {k: (v / len(checkpoints)).to(last[k].dtype).contiguous() for k, v in total.items()}
     kept = {k: v for k, v in last.items() if not v.is_floating_point()}
 
-    tmp = partial_copy(newest, next(iter(runs)), out)
+    run = next(iter(runs))
+    tmp = partial_copy(newest, run, out)
     save_file({**mean, **kept}, tmp / WEIGHTS, metadata={"format": "pt"})
     record = {
         **records[order[-1]],
@@ -82,5 +84,11 @@ def average_checkpoints(checkpoints: list[Path], out: Path, replace: bool = Fals
         },
     }
     (tmp / RECORD).write_text(json.dumps(record, indent=2))
+    # the loss over every link up to the newest checkpoint, as an export writes it: a run
+    # started from this mean finds its parents' curve here (the parent an export named
+    # may since have been replaced: models/ftact, 2026-12-24)
+    chain = chain_rows(run, record)
+    if chain:
+        write_chain(chain, tmp)
     swap_in(tmp, out)
     return {"out": str(out), "steps": record["averaged"]["steps"], "tensors": len(mean)}
