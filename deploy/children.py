@@ -13,17 +13,13 @@ that started the child: start children from a thread that lives as long as they 
 
 from __future__ import annotations
 
-import ctypes
 import os
 import signal
 import subprocess
-import sys
 from collections.abc import Callable
 
-from services.fabric.cli import PR_GET_PDEATHSIG, PR_SET_PDEATHSIG, die_outright_with_parent
-
-__all__ = ["PR_GET_PDEATHSIG", "die_outright_with_parent", "kill_group", "popen", "stop"]
-_libc = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
+from services.fabric.cli import LIBC as _libc
+from services.fabric.cli import PR_SET_PDEATHSIG
 
 
 def _die_with(parent: int):

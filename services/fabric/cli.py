@@ -31,6 +31,7 @@ ConfigOpt = Annotated[
 ]
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 PR_GET_PDEATHSIG = 2
+LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None  # prctl
 
 LogLevelOpt = Annotated[
     str | None, typer.Option("--log-level", help="debug, info, warning, error (default info).")
@@ -80,9 +81,9 @@ def die_outright_with(parent: int) -> None:
     if it is already gone. Such a helper otherwise notices its parent only through a pipe
     it has not yet read, so one killed during start-up (a Zenoh session opening to a
     router that died with it) would stay. Linux only (prctl); elsewhere a no-op."""
-    if not sys.platform.startswith("linux"):
+    if LIBC is None:
         return
-    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     if os.getppid() != parent:  # the parent died before the prctl took effect
         os._exit(0)
 
@@ -95,12 +96,11 @@ def die_outright_with_parent() -> None:
     #434): CI saw a teleop bridge stay 60 s after `recorder collect` was SIGKILLed
     (2026-12-24). SIGKILL needs nothing. A process started by hand (no death signal,
     docker-compose) is left as it is. Linux only (prctl); elsewhere a no-op."""
-    if not sys.platform.startswith("linux"):
+    if LIBC is None:
         return
-    libc = ctypes.CDLL(None, use_errno=True)
     current = ctypes.c_int(0)
-    if libc.prctl(PR_GET_PDEATHSIG, ctypes.byref(current), 0, 0, 0) == 0 and current.value:
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if LIBC.prctl(PR_GET_PDEATHSIG, ctypes.byref(current), 0, 0, 0) == 0 and current.value:
+        LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
 
 
 def raise_interrupt(signum: int, _frame=None) -> None:
