@@ -473,6 +473,7 @@ class ScriptedOperator:
         beside = self.rng.uniform(-0.015, 0.015, 2)
         low = np.array([c[0] + beside[0], c[1] + beside[1], c[2] - depth])
         yield from self._move(hand, [c[0], c[1], c[2] + style.approach_h], yaw, 1.5 * sp)
+        self.feel.settle()  # the wrist in free motion, for the push logged below
         yield from self._move(hand, low, yaw, 1.0 * sp, trigger=float(self.rng.uniform(0, 0.5)))
         yield from self._hold(hand, float(self.rng.uniform(0.3, 0.8)))
         log.info("deep: %.0f mm under the grasp, pushing %.0f N", 1000 * depth,
