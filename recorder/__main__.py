@@ -166,9 +166,10 @@ def collect(
     mistake: Annotated[
         str | None,
         typer.Option(
-            help="Failed demonstrations on purpose: miss, drop or shallow; deep comes down "
-            "into the table, marks that moment and recovers from it (a recovery to learn "
-            "from: convert with --from-mark)."
+            help="Failed demonstrations on purpose: miss, drop or shallow. Recoveries to "
+            "learn from (convert with --from-mark): deep comes down into the table, short "
+            "stops a press before the bottle has turned; each marks that moment and "
+            "recovers from it."
         ),
     ] = None,
     variation: Annotated[
@@ -246,7 +247,7 @@ def convert(
         typer.Option(
             "--from-mark",
             help="Start an episode the operator marked (menu) at its first mark: what came "
-            "before is a mistake made on purpose (collect --mistake deep).",
+            "before is a mistake made on purpose (collect --mistake deep or short).",
         ),
     ] = False,
 ) -> None:

@@ -188,7 +188,7 @@ def _read_episode(f: McapFile, meta_all: dict, robot_id: str | None) -> Episode:
 def align(ep: Episode, max_gap_ms: float = 250.0, from_mark: bool = False) -> Aligned:
     """Zero-order-hold indices for every kept tick; EpisodeError if a stream is missing.
     `from_mark`: an episode the operator marked starts at its first mark (what came
-    before is a mistake made on purpose, `recorder collect --mistake deep`)."""
+    before is a mistake made on purpose, `recorder collect --mistake deep` or `short`)."""
     required = {
         "joints": ep.joints,
         "wrench": ep.wrench,

@@ -67,7 +67,7 @@ class ConvertOptions:
     # Each finalize starts new parquet and video files; 20 keeps 400 episodes in 20 of each.
     checkpoint_every: int = 20
     # An episode the operator marked starts at its first mark: the part before it is a
-    # mistake made on purpose (`recorder collect --mistake deep`), not to be imitated.
+    # mistake made on purpose (`recorder collect --mistake deep` or `short`), not to be imitated.
     from_mark: bool = False
 
 

@@ -1,8 +1,11 @@
-"""`recorder collect --mistake deep`: a pick that comes down into the table and pushes,
-the operator's mark, and the recovery from that contact (lift off, pick, press, place),
-in one session; `recorder convert --from-mark` keeps only what follows the mark, so the
-dataset starts in the contact and teaches the way out of it. Real stack (lockstep sim,
-cameras), real conversion."""
+"""Mistakes made on purpose, marked and recovered from, in one session each.
+
+`recorder collect --mistake deep`: a pick that comes down into the table and pushes, the
+operator's mark, and the recovery from that contact (lift off, pick, press, place);
+`recorder convert --from-mark` keeps only what follows the mark, so the dataset starts
+in the contact and teaches the way out of it. `--mistake short`: a press that stops
+before the bottle has turned and backs off, the mark, and the recovery (press again,
+place). Real stack (lockstep sim, cameras), real conversion."""
 
 from __future__ import annotations
 
@@ -18,6 +21,7 @@ from recorder.convert import ConvertOptions, convert
 from recorder.dataset_format import EPISODES_FILE
 from recorder.mcap_io import read_metadata
 from services.robot_model import RobotModel, ToolIK
+from sim_robot.judge import PLACE_TILT
 
 
 @pytest.mark.slow
@@ -49,3 +53,31 @@ def test_the_deep_mistake_is_marked_and_only_its_recovery_converted(tmp_path):
     assert [r.status for r in report.results] == ["converted"]
     record = json.loads((tmp_path / "ds" / EPISODES_FILE).read_text().splitlines()[0])
     assert record["from_mark"] is True and record["frames"] == len(recovery)
+
+
+def _tilt(ep, k: int) -> float:
+    return next(o for o in ep.truth.values[k].objects if o.name == "bottle_0").tilt_deg
+
+
+@pytest.mark.slow
+def test_a_short_press_is_marked_and_the_recovery_presses_again(tmp_path):
+    res = collect(1, "trained", tmp_path / "ep", seed=1004, mistake="short")
+    assert res[0].outcome == "success", res
+    ep = load_episode(Path(res[0].file))
+    assert len(ep.marks) == 1
+    mark = ep.marks[0]
+    at_mark = int(ep.truth.zoh(np.array([mark]))[0])
+    assert 70.0 < _tilt(ep, at_mark) < 89.0, "not a press that turned the bottle a little"
+    assert _tilt(ep, len(ep.truth.values) - 1) < PLACE_TILT, "the recovery did not place it"
+
+    def excess(k):  # the wrist's load over what it felt at the mark, lifting a held bottle
+        return np.linalg.norm(np.asarray(ep.wrench.values[k].force) - ref)
+
+    first = int(ep.wrench.zoh(np.array([mark]))[0])
+    ref = np.asarray(ep.wrench.values[first].force)
+    after = range(first, len(ep.wrench.values))
+    truth_at = ep.truth.zoh(ep.wrench.stamps)
+    turning = [k for k in after if _tilt(ep, int(truth_at[k])) > 30.0]  # not upright yet
+    assert max(excess(k) for k in turning) > 8.0, "the recovery never pressed again"
+    recovery = align(ep, from_mark=True)
+    assert recovery.ticks[0] >= mark and len(recovery) < len(align(ep)) - 50

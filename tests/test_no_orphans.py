@@ -146,19 +146,19 @@ def test_an_eval_that_fails_after_its_stack_started_stops_it(tmp_path, checkpoin
     proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)  # fmt: skip
     seen: dict[int, psutil.Process] = {}
-    lines: list[str] = []
+    lines: dict[int, str] = {}
     while proc.poll() is None:  # every process the eval started while it ran
         try:
             for p in psutil.Process(proc.pid).children(recursive=True):
-                if p.pid not in seen:
-                    seen[p.pid] = p
-                    lines.append(_cmdline(p))
+                seen.setdefault(p.pid, p)
         except psutil.NoSuchProcess:
             break
+        for pid, p in seen.items():  # read again each time: one caught before its exec has none yet
+            lines[pid] = _cmdline(p) or lines.get(pid, "")
         time.sleep(0.2)
     out = proc.communicate(timeout=60)[0]
     assert proc.returncode != 0 and "refused" in out, out[-2000:]
-    started = " | ".join(lines)
+    started = " | ".join(lines.values())
     assert "sim_robot" in started and "services.policy_server" in started, started
     _, alive = psutil.wait_procs(list(seen.values()), timeout=30)
     assert not alive, [_cmdline(p) for p in alive]

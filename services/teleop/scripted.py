@@ -21,6 +21,7 @@ seeded. As a handover operator it finishes a task from whatever state it finds.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -53,6 +54,7 @@ from services.robot_model import RobotModel, ToolIK, down_rotation
 from services.teleop.bridge import matrix_to_quat
 from services.teleop.operator_hand import (
     CONTACT_N,
+    MARKED,
     TICK,
     Hand,
     PressFeel,
@@ -253,10 +255,11 @@ class ScriptedOperator:
                 log.info("press failed: 10 cm down and the bottle met no table")
                 return Outcome.FAILURE
             turned = PressFeel()
+            short = int(self.rng.integers(0, 4)) if style.mistake == "short" else -1
             for i in range(80):  # press: lower and lean in until the bottle has turned
                 if i >= 4 and turned.update(self.feel.delta()):
                     break
-                if style.mistake == "shallow" and i == 3:
+                if (style.mistake == "shallow" and i == 3) or i == short:
                     break
                 if style.mistake == "drop" and i == 6:
                     yield from self._move(hand, hand.pos, 0.0, 0.4, trigger=0.0)
@@ -266,6 +269,8 @@ class ScriptedOperator:
                 px = min(px + 0.001, edge - 0.014)  # lean in: short bottles stick
                 yield from self._move(hand, [px, 0.0, z], 0.0, 0.08)
             yield from self._hold(hand, 0.3)
+            if style.mistake == "short":
+                return (yield from self._back_off_edge(hand, edge))
             after = self.truth()
             tilt, held = self._bottle(after).tilt_deg, self._held(after)
             if (tilt > 20.0 or not held) and style.mistake != "shallow":  # shallow places it
@@ -299,6 +304,17 @@ class ScriptedOperator:
             yield from self._move(hand, hand.pos, 0.0, 0.6, trigger=0.0)
             up = [x, y, TABLE_Z + kind.height / 2 + 0.25]
             return (yield from self._leave_standing(hand, up, 0.0, sp, "place"))
+        return Outcome.FAILURE
+
+    def _back_off_edge(self, hand: Hand, edge: float):
+        """After a press that stopped short: up and back off the edge, then hover there
+        as a policy that has lost its way does (heights and wait drawn per episode)."""
+        off = [min(hand.pos[0], edge - 0.035) - float(self.rng.uniform(0.0, 0.03)),
+               hand.pos[1], hand.pos[2] + float(self.rng.uniform(0.02, 0.06))]  # fmt: skip
+        yield from self._move(hand, off, hand.yaw, 0.6)
+        yield from self._hold(hand, float(self.rng.uniform(0.3, 1.0)))
+        log.info("short: pressed %.0f deg of the turn and backed off",
+                 90.0 - self._bottle(self.truth()).tilt_deg)  # fmt: skip
         return Outcome.FAILURE
 
     def _leave_standing(self, hand: Hand, up, yaw: float, speed: float, what: str):
@@ -442,24 +458,34 @@ class ScriptedOperator:
             if not self._wait_owner(self.s.teleop_id()):
                 raise RuntimeError("the teleop bridge did not get control")
         hand.engage = True
-        if style.mistake == "deep" and start_session:
-            return self._deep_episode(hand, style)
+        if style.mistake in MARKED and start_session:
+            return self._marked_episode(hand, style)
         outcome = self.drive(self.plan(hand, style, stop_at=stop_at), hand, style)
         hand.engage = False
         if start_session:
             self._press_button(hand, "a" if outcome == Outcome.SUCCESS else "b")
         return outcome
 
-    def _deep_episode(self, hand: Hand, style: Style) -> Outcome:
-        """The "deep" mistake: a pick that comes down into the table and keeps pushing,
-        then the operator's mark (menu) and the recovery from that contact, a force the
-        scripted pick never makes and where the policies fail (docs/RESULTS.md, "Why
-        the whole task fails at Pick"). One session, so the push is still on at the
-        mark (a new session would hold the arm where it is, and the push is gone);
-        `recorder convert --from-mark` keeps only what follows the mark."""
-        self.drive(self.plan_too_deep(hand, style), hand, style)
+    def _marked_episode(self, hand: Hand, style: Style) -> Outcome:
+        """A mistake made on purpose, the operator's mark (menu) and the recovery from
+        it, in one session, so the state the mistake left is still on at the mark (a new
+        session would hold the arm where it is, and a push would be gone); `recorder
+        convert --from-mark` keeps only what follows the mark.
+
+        "deep": a pick that comes down into the table and keeps pushing, a force the
+        scripted pick never makes and where the policies fail (docs/RESULTS.md, "Why the
+        whole task fails at Pick"); the recovery lifts off and picks. "short": a press
+        that stops before the bottle has turned and hovers off the edge, where the
+        policies' presses end (docs/RESULTS.md, "Teaching the way out of the pick's
+        contact"); the recovery looks and takes the task up from there."""
+        if style.mistake == "deep":
+            self.drive(self.plan_too_deep(hand, style), hand, style)
+            recovery = self.lift_off_and_pick(hand, style)
+        else:
+            self.drive(self.plan(hand, style), hand, style)
+            recovery = self.recover(hand, dataclasses.replace(style, mistake=None))
         self._press_button(hand, "menu")
-        outcome = self.drive(self.lift_off_and_pick(hand, style), hand, style)
+        outcome = self.drive(recovery, hand, style)
         hand.engage = False
         self._press_button(hand, "a" if outcome == Outcome.SUCCESS else "b")
         return outcome
