@@ -58,7 +58,7 @@ def _touches(truth, a: str, b: str) -> bool:
 def _over_table(truth) -> bool:
     """The target is over the table top, well past its front edge (the place spot)."""
     edge = truth.scene.table_edge_x if truth.scene is not None else TABLE_EDGE_X
-    target = next(o for o in truth.objects if o.name == "bottle_0")
+    target = truth.pose()
     return target.position[0] > edge + 0.05
 
 
@@ -138,7 +138,7 @@ def release(ep, t0: int, transfer_t: float, press_t: float) -> dict:
     js = ep.joints.values[max(0, int(ep.joints.zoh(ep.commands.stamps[k : k + 1])[0]))]
     tool_z = float(RobotKinematics().update(np.asarray(js.position))[0][2])
     scene = next((tr.scene for tr in ep.truth.values if tr.scene is not None), None)
-    kind = KINDS[next(o.kind for o in ep.truth.values[0].objects if o.name == "bottle_0")]
+    kind = KINDS[ep.truth.values[0].pose().kind]
     return {
         "release_lag_s": float(ct[k] - transfer_t),
         "release_tool_z": tool_z,

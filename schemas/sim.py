@@ -58,6 +58,10 @@ class SimTruth(Stamped):
     tick: NonNegativeInt | None = None
     scene: SceneTruth | None = None
 
+    def pose(self, name: str = "bottle_0") -> ObjectPose | None:
+        """The named object's pose (the task's bottle by default); None when absent."""
+        return next((o for o in self.objects if o.name == name), None)
+
 
 class SimResetRequest(Stamped):
     """robot/{rid}/sim/reset query: load a scenario from a seed (sim only)."""

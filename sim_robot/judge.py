@@ -156,7 +156,7 @@ def end_state(truth: SimTruth, target: str = "bottle_0") -> dict:
     table within PLACE_TILT of vertical with no finger on it (a recovery's own report
     says what its detectors believed; this is what happened)."""
 
-    o = next((o for o in truth.objects if o.name == target), None)
+    o = truth.pose(target)
     if o is None:
         return {"standing": False, "tilt_deg": None, "on_table": False, "touched": False}
     on_table = contact_force(truth, target, "table") > 0.0

@@ -56,7 +56,7 @@ def test_the_deep_mistake_is_marked_and_only_its_recovery_converted(tmp_path):
 
 
 def _tilt(ep, k: int) -> float:
-    return next(o for o in ep.truth.values[k].objects if o.name == "bottle_0").tilt_deg
+    return ep.truth.values[k].pose().tilt_deg
 
 
 @pytest.mark.slow

@@ -185,7 +185,7 @@ def test_operator_finishes_a_half_done_task_on_handover(router, session):
             s.HandoverStatus.FINISHED,
         ]
         final = op.truth()
-        assert next(o for o in final.objects if o.name == "bottle_0").tilt_deg < 10
+        assert final.pose().tilt_deg < 10
     finally:
         op.close()
         for p in procs:

@@ -132,7 +132,7 @@ class ScriptedOperator:
         raise TimeoutError("no sim truth: is the simulated robot running?")
 
     def _bottle(self, truth: SimTruth):
-        return next(o for o in truth.objects if o.name == "bottle_0")
+        return truth.pose()
 
     def _held(self, truth: SimTruth) -> bool:
         return holds(truth)
@@ -642,7 +642,7 @@ def takeover_stage(truth: SimTruth, handback: bool = False) -> str:
     """Where to take a task up, from what the eyes see (logged: the flywheel's record of
     why interventions fail). With `handback`, as the stand-in always did: a held bottle
     is pressed unless it is nearly upright."""
-    bottle = next(o for o in truth.objects if o.name == "bottle_0")
+    bottle = truth.pose()
     tilt, held = bottle.tilt_deg, holds(truth)
     lying = abs(tilt - 90.0) <= LYING_IN_HAND_DEG
     if handback:
