@@ -44,6 +44,8 @@ class JudgeResult:
     closest_m: float | None = None  # tool site to the target's centre
     first_touch_s: float | None = None
     first_hold_s: float | None = None
+    # how far the bottle turned in the grasp after Pick: its least tilt while held
+    held_tilt_min_deg: float | None = None
 
     @property
     def reached(self) -> list[str]:
@@ -61,6 +63,7 @@ class JudgeResult:
             "closest_m": self.closest_m,
             "first_touch_s": self.first_touch_s,
             "first_hold_s": self.first_hold_s,
+            "held_tilt_min_deg": self.held_tilt_min_deg,
         }
 
 
@@ -123,6 +126,9 @@ class StageJudge:
             if held and not on_table and _bottom_above_table(target, table_z) > LIFT_M:
                 stages["pick"] = t
             return r
+        if held and stages["place"] is None:
+            least = r.held_tilt_min_deg
+            r.held_tilt_min_deg = tilt if least is None else min(tilt, least)
         if stages["press"] is None:
             if held and on_table:
                 self._touched_table_while_held = True

@@ -173,6 +173,7 @@ def test_judge_fails_on_knocked_bottle_and_needs_the_edge_contact():
     j.update(_truth(2.0, 5.0, held, z=0.95))  # upright, but never pressed on the table
     assert j.result.stages["press"] is None
     j.update(_truth(3.0, 60, {**held, ("bottle_0", "table"): 10.0}, z=0.85))
+    assert j.result.held_tilt_min_deg == 5.0  # how far it turned in the grasp, since Pick
     j.update(_truth(4.0, 5.0, held, z=0.95))
     assert j.result.stages["press"] == 4.0
     j.update(_truth(5.0, 5.0, held, others_tilt=80.0))

@@ -77,6 +77,7 @@ def test_eval_compare_and_table(checkpoint, tmp_path):
     for t in result["trials"]:
         assert t["sim_s"] >= 2.9 and not t["success"]  # a 20-step policy does not pick
         assert set(t["stages"]) == {"pick", "press", "place"}
+        assert t["end"]["tilt_deg"] > 45 and not t["end"]["standing"]  # still lying
     s = result["summary"]
     assert s["trials"] == 2 and s["total"]["success"] == 0 and s["total"]["ci95"][1] > 0.6
     assert sum(s["escalation_vs_truth"].values()) == 2

@@ -53,7 +53,7 @@ from schemas import (
 from services.fabric import LivelinessWatcher, TypedSubscriber, ZenohSettings, open_session, query
 from services.policy_drive import PolicyDrive
 from services.stages import StageTracker, TickObservation
-from sim_robot.judge import StageJudge
+from sim_robot.judge import StageJudge, end_state
 from trainer.report import training_record
 from trainer.stats import wilson
 
@@ -158,7 +158,7 @@ def run_trial(
         TypedSubscriber(z, keys.policy_status(rid), PolicyStatus, keep("policy")),
     ]
     judge, tracker = StageJudge(start=from_stage), StageTracker(start=from_stage)
-    t0 = None
+    t0 = last_truth = None
     wall = time.monotonic()
     wall_limit = max(120.0, 10 * max_sim_s)
     policy_error = None
@@ -181,6 +181,7 @@ def run_trial(
                     tracker.update(TickObservation.from_messages(sim_t, js, w, cmd))
                 while (tr := truth.recv(timeout=0)) is not None:
                     judge.update(tr[0])
+                    last_truth = tr[0]
                 if judge.result.failure or judge.result.success:
                     break
                 status = latest.get("policy")
@@ -207,6 +208,10 @@ def run_trial(
         "closest_m": None if result.closest_m is None else round(result.closest_m, 4),
         "first_touch_s": result.first_touch_s,
         "first_hold_s": result.first_hold_s,
+        "held_tilt_min_deg": _round(result.held_tilt_min_deg),
+        # where the bottle is when the trial stops (the judge's stages need Press upright in
+        # the grasp first; this says whether it ended standing anyway)
+        "end": None if last_truth is None else end_state(last_truth),
         "wall_s": round(time.monotonic() - wall, 2),
         "escalated": tracker.failure is not None,
         "escalation_stage": tracker.failure.stage.value if tracker.failure else None,
@@ -216,6 +221,10 @@ def run_trial(
         "inference_p50_ms": status.latency_p50_ms if status else None,
         **(lead or {}),
     }
+
+
+def _round(x: float | None) -> float | None:
+    return None if x is None else round(float(x), 1)
 
 
 def summarize(trials: list[dict]) -> dict:
@@ -241,6 +250,10 @@ def summarize(trials: list[dict]) -> dict:
     esc = [t["escalated"] for t in trials]
     no_pick = [t for t in trials if t["stages"]["pick"] is None]
     closest = [t["closest_m"] for t in no_pick if t.get("closest_m") is not None]
+    no_press = [
+        t for t in trials if t["stages"]["pick"] is not None and t["stages"]["press"] is None
+    ]
+    turned = [t["held_tilt_min_deg"] for t in no_press if t.get("held_tilt_min_deg") is not None]
     return {
         "trials": n,
         "stages": stages,
@@ -250,6 +263,14 @@ def summarize(trials: list[dict]) -> dict:
             "touched": sum(t.get("first_touch_s") is not None for t in no_pick),
             "held": sum(t.get("first_hold_s") is not None for t in no_pick),
         },
+        "press_failures": {  # how far the bottle turned in the grasp when Press failed
+            "trials": len(no_press),
+            "held_tilt_min_deg_median": float(np.median(turned)) if turned else None,
+        },
+        # failures whose bottle stands at the end all the same (the judge needs Press first)
+        "failed_but_standing": sum(
+            not t["success"] and bool((t.get("end") or {}).get("standing")) for t in trials
+        ),
         "total": {"success": total, "rate": total / n if n else 0.0, "ci95": [lo, hi]},
         "operator_failed": len(lost),
         "escalation_vs_truth": {

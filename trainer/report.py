@@ -120,6 +120,14 @@ def details(ev: dict) -> str:
             f"{'-' if near is None else f'{100 * near:.1f} cm'} of the bottle (median), "
             f"a finger touched it in {pf['touched']}, both held it in {pf['held']}."
         )
+    pr = s.get("press_failures")  # older evaluations lack it
+    if pr and pr["trials"] and pr["held_tilt_min_deg_median"] is not None:
+        text += (
+            f" Picked but not pressed ({pr['trials']}): the bottle turned to "
+            f"{pr['held_tilt_min_deg_median']:.0f} deg from upright in the grasp at best (median)."
+        )
+    if s.get("failed_but_standing"):
+        text += f" Failed trials whose bottle stood at the end anyway: {s['failed_but_standing']}."
     return text
 
 
