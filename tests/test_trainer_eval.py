@@ -65,6 +65,7 @@ def test_eval_compare_and_table(checkpoint, tmp_path):
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert "| Pick | Press | Place | Total |" in proc.stdout and "McNemar p" in proc.stdout
+    assert "| standing at the end | 0% | 0% |" in proc.stdout  # paired on where it ended
     result = json.loads(out.read_text())
     assert [t["seed"] for t in result["trials"]] == [5, 6]  # seed order, whichever robot
     assert {t["robot"] for t in result["trials"]} == {"ghost-01-w1", "ghost-01-w2"}
@@ -80,6 +81,7 @@ def test_eval_compare_and_table(checkpoint, tmp_path):
         assert t["end"]["tilt_deg"] > 45 and not t["end"]["standing"]  # still lying
     s = result["summary"]
     assert s["trials"] == 2 and s["total"]["success"] == 0 and s["total"]["ci95"][1] > 0.6
+    assert s["ended_standing"]["success"] == 0 and s["ended_standing"]["ci95"][1] > 0.6
     assert sum(s["escalation_vs_truth"].values()) == 2
     assert s["pick_failures"]["trials"] == 2 and 0 < s["pick_failures"]["closest_m_median"] < 2
     assert "Without a Pick (2): the tool came within" in proc.stdout
@@ -94,6 +96,8 @@ def test_eval_compare_and_table(checkpoint, tmp_path):
     assert proc.returncode == 0, proc.stderr
     text = md.read_text()
     assert text.count("| FTACT (tiny) | trained | 2 |") == 1
+    five = " | ".join(["0% [0-66]"] * 5)  # Pick, Press, Place, Total, standing at the end
+    assert text.count(f"| FTACT (tiny) | trained | 2 | {five} |") == 1
     assert text.count("| FTACT (tiny, mean wrench) | trained | 2 |") == 1
     assert "![Table I](results_table.png)" in text
     assert (tmp_path / "results_table.png").stat().st_size > 5000  # a drawn chart

@@ -254,6 +254,8 @@ def summarize(trials: list[dict]) -> dict:
         t for t in trials if t["stages"]["pick"] is not None and t["stages"]["press"] is None
     ]
     turned = [t["held_tilt_min_deg"] for t in no_press if t.get("held_tilt_min_deg") is not None]
+    ends = [t.get("end") for t in trials]
+    standing = sum(bool(e and e["standing"]) for e in ends)
     return {
         "trials": n,
         "stages": stages,
@@ -267,11 +269,12 @@ def summarize(trials: list[dict]) -> dict:
             "trials": len(no_press),
             "held_tilt_min_deg_median": float(np.median(turned)) if turned else None,
         },
-        # failures whose bottle stands at the end all the same (the judge needs Press first)
-        "failed_but_standing": sum(
-            not t["success"] and bool((t.get("end") or {}).get("standing")) for t in trials
-        ),
         "total": {"success": total, "rate": total / n if n else 0.0, "ci95": [lo, hi]},
+        # the outcome by whatever route: the bottle standing, untouched, when the trial
+        # stopped (None: trials from before it was recorded)
+        "ended_standing": None
+        if not n or None in ends
+        else {"success": standing, "rate": standing / n, "ci95": list(wilson(standing, n))},
         "operator_failed": len(lost),
         "escalation_vs_truth": {
             "escalated_and_failed": sum(e and f for e, f in zip(esc, failed, strict=True)),

@@ -72,21 +72,25 @@ def by_operator(ev: dict) -> tuple[str, ...]:
 
 def table(evals: list[dict]) -> str:
     lines = [
-        "| policy | bottles | trials | Pick | Press | Place | Total |",
-        "|---|---|---|---|---|---|---|",
+        "| policy | bottles | trials | Pick | Press | Place | Total | standing at the end |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for ev in evals:
         s = ev["summary"]
+        end = s.get("ended_standing")
         cells = [
             "operator" if st in by_operator(ev) else rate_cell(s["stages"][st]) for st in STAGES
-        ] + [rate_cell(s["total"])]
+        ] + [rate_cell(s["total"]), rate_cell(end) if end else "-"]
         lines.append(
             f"| {policy_name(ev)} | {ev['split']} | {s['trials']} | " + " | ".join(cells) + " |"
         )
     lines.append("")
     lines.append(
         "Cumulative success per stage (a stage counts only after the previous one), "
-        "Wilson 95% intervals in brackets."
+        "Wilson 95% intervals in brackets. Standing at the end: the bottle on the table "
+        "within 10 deg of vertical with no finger on it when the trial stopped, by any route "
+        "(Press counts only with the bottle within 15 deg of upright in the grasp); "
+        "- where the evaluation predates that record."
     )
     if any(by_operator(ev) for ev in evals):
         lost = sum(ev["summary"].get("operator_failed", 0) for ev in evals)
@@ -126,8 +130,12 @@ def details(ev: dict) -> str:
             f" Picked but not pressed ({pr['trials']}): the bottle turned to "
             f"{pr['held_tilt_min_deg_median']:.0f} deg from upright in the grasp at best (median)."
         )
-    if s.get("failed_but_standing"):
-        text += f" Failed trials whose bottle stood at the end anyway: {s['failed_but_standing']}."
+    end = s.get("ended_standing")
+    if end and end["success"]:
+        text += (
+            f" The bottle stood at the end in {end['success']} "
+            f"({end['success'] - s['total']['success']} of them failed by the stages)."
+        )
     return text
 
 
@@ -146,11 +154,14 @@ def compare(a: dict, b: dict) -> str:
         "| difference | only A | only B | McNemar p |",
         "|---|---|---|---|---|---|---|",
     ]
-    for st in (*STAGES, "total"):
+    ends = all(x.get("end") and y.get("end") for x, y in kept)
+    for st in (*STAGES, "total", *(("standing at the end",) if ends else ())):
         if st in by_operator(a):
             continue
 
         def ok(t, stage=st):
+            if stage == "standing at the end":
+                return t["end"]["standing"]
             return t["success"] if stage == "total" else t["stages"][stage] is not None
 
         pa = [ok(x) for x, _ in kept]
