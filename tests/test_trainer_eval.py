@@ -82,6 +82,7 @@ def test_eval_compare_and_table(checkpoint, tmp_path):
     s = result["summary"]
     assert s["trials"] == 2 and s["total"]["success"] == 0 and s["total"]["ci95"][1] > 0.6
     assert s["ended_standing"]["success"] == 0 and s["ended_standing"]["ci95"][1] > 0.6
+    assert s["quiet_and_not_standing"] == 2  # the 20-step policy's trials end quietly
     assert sum(s["escalation_vs_truth"].values()) == 2
     assert s["pick_failures"]["trials"] == 2 and 0 < s["pick_failures"]["closest_m_median"] < 2
     assert "Without a Pick (2): the tool came within" in proc.stdout

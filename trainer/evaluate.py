@@ -275,6 +275,10 @@ def summarize(trials: list[dict]) -> dict:
         "ended_standing": None
         if not n or None in ends
         else {"success": standing, "rate": standing / n, "ci95": list(wilson(standing, n))},
+        # the supervisor's real misses: no escalation, and no standing bottle either
+        "quiet_and_not_standing": None
+        if None in ends
+        else sum(not t["escalated"] and not t["end"]["standing"] for t in trials),
         "operator_failed": len(lost),
         "escalation_vs_truth": {
             "escalated_and_failed": sum(e and f for e, f in zip(esc, failed, strict=True)),

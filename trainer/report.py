@@ -136,6 +136,11 @@ def details(ev: dict) -> str:
             f" The bottle stood at the end in {end['success']} "
             f"({end['success'] - s['total']['success']} of them failed by the stages)."
         )
+    if s.get("quiet_and_not_standing") is not None:
+        text += (
+            f" Ended with no escalation and no standing bottle (the detectors' real misses): "
+            f"{s['quiet_and_not_standing']}."
+        )
     return text
 
 
