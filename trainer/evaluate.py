@@ -275,7 +275,7 @@ def summarize(trials: list[dict]) -> dict:
         "ended_standing": None
         if not n or None in ends
         else {"success": standing, "rate": standing / n, "ci95": list(wilson(standing, n))},
-        # the supervisor's real misses: no escalation, and no standing bottle either
+        # no escalation and no standing bottle: a miss, or a fall (it ends the trial at once)
         "quiet_and_not_standing": None
         if None in ends
         else sum(not t["escalated"] and not t["end"]["standing"] for t in trials),

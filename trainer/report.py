@@ -138,7 +138,7 @@ def details(ev: dict) -> str:
         )
     if s.get("quiet_and_not_standing") is not None:
         text += (
-            f" Ended with no escalation and no standing bottle (the detectors' real misses): "
+            f" Ended with no escalation and no standing bottle (a fall ends a trial at once): "
             f"{s['quiet_and_not_standing']}."
         )
     return text
