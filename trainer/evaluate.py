@@ -208,7 +208,9 @@ def run_trial(
         "closest_m": None if result.closest_m is None else round(result.closest_m, 4),
         "first_touch_s": result.first_touch_s,
         "first_hold_s": result.first_hold_s,
-        "held_tilt_min_deg": _round(result.held_tilt_min_deg),
+        "held_tilt_min_deg": None
+        if result.held_tilt_min_deg is None
+        else round(result.held_tilt_min_deg, 1),
         # where the bottle is when the trial stops (the judge's stages need Press upright in
         # the grasp first; this says whether it ended standing anyway)
         "end": None if last_truth is None else end_state(last_truth),
@@ -221,10 +223,6 @@ def run_trial(
         "inference_p50_ms": status.latency_p50_ms if status else None,
         **(lead or {}),
     }
-
-
-def _round(x: float | None) -> float | None:
-    return None if x is None else round(float(x), 1)
 
 
 def summarize(trials: list[dict]) -> dict:
