@@ -15,6 +15,7 @@ import random
 import time
 
 import httpx
+import zenoh
 
 import schemas as s
 from deploy.demo import wait_http
@@ -80,7 +81,9 @@ def test_no_payload_on_any_key_stops_a_service(router, session, tmp_path, monkey
         sent = 0
         for topic in keys.TOPICS:
             key = topic.key(RID)
-            pub = session.declare_publisher(key)
+            # BLOCK: the transport must not drop the burst (it did under CI load, so the
+            # recorder saw a third of it); what arrives is then the services' to refuse
+            pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
             payloads = crafted(topic.model, samples[topic.model])
             payloads += [rng.randbytes(rng.randint(1, 3000)) for _ in range(20)]
             if topic.model is s.VrInput:
