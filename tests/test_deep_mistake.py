@@ -5,7 +5,9 @@ operator's mark, and the recovery from that contact (lift off, pick, press, plac
 `recorder convert --from-mark` keeps only what follows the mark, so the dataset starts
 in the contact and teaches the way out of it. `--mistake short`: a press that stops
 before the bottle has turned and backs off, the mark, and the recovery (press again,
-place). Real stack (lockstep sim, cameras), real conversion."""
+place). `--mistake nearly`: a press that stops 17-35 deg short of upright on the edge,
+the mark, and the recovery (press on, place). Real stack (lockstep sim, cameras), real
+conversion."""
 
 from __future__ import annotations
 
@@ -81,3 +83,25 @@ def test_a_short_press_is_marked_and_the_recovery_presses_again(tmp_path):
     assert max(excess(k) for k in turning) > 8.0, "the recovery never pressed again"
     recovery = align(ep, from_mark=True)
     assert recovery.ticks[0] >= mark and len(recovery) < len(align(ep)) - 50
+
+
+@pytest.mark.slow
+def test_a_nearly_finished_press_is_marked_and_the_recovery_presses_on(tmp_path):
+    res = collect(1, "trained", tmp_path / "ep", seed=1004, mistake="nearly")
+    assert res[0].outcome == "success", res
+    ep = load_episode(Path(res[0].file))
+    assert len(ep.marks) == 1
+    mark = ep.marks[0]
+    assert 15.0 < _tilt(ep, int(ep.truth.zoh(np.array([mark]))[0])) < 37.0, "not stopped short"
+    assert _tilt(ep, len(ep.truth.values) - 1) < PLACE_TILT, "the recovery did not place it"
+
+    # pressing on: the tool goes on down from the mark, and the bottle comes upright in
+    # the hand before the tool first rises (a set-down would lift it off the edge first)
+    ik = ToolIK(RobotModel.cached())
+    recovery = align(ep, from_mark=True)
+    z = [float(ik.tool_pose(np.array(ep.commands.values[recovery.action[k]].position))[0][2])
+         for k in range(len(recovery))]  # fmt: skip
+    assert min(z[:15]) < z[0] - 0.004, "the recovery did not press on"
+    rises = next(k for k in range(1, len(z)) if z[k] > z[0] + 0.002)
+    tilts = [_tilt(ep, recovery.truth[k]) for k in range(rises)]
+    assert min(tilts) < 12.0, "the bottle was not upright before the hand lifted"

@@ -15,8 +15,8 @@ import numpy as np
 from schemas import CONTROL_PERIOD_S, Wrench
 
 TICK = CONTROL_PERIOD_S
-MISTAKES = ("miss", "drop", "shallow", "deep", "short")  # see Style.mistake
-MARKED = ("deep", "short")  # the mistakes an operator marks (menu) and recovers from
+MISTAKES = ("miss", "drop", "shallow", "deep", "short", "nearly")  # see Style.mistake
+MARKED = ("deep", "short", "nearly")  # the mistakes an operator marks (menu) and recovers from
 CONTACT_N = 3.0  # a rise of |F| over the resting load that means "touching"
 PRESS_DONE_FRACTION = 0.15  # the press has turned the bottle when its push fell to this
 PRESS_DONE_N = 2.5  # ... or to this, whichever is larger
@@ -129,7 +129,9 @@ class Style:
     # the grasp into the table, pushes, marks the moment (menu) and recovers: lifts off
     # and picks (only what follows the mark is learnt, HG-DAgger style: `recorder
     # convert --from-mark`); "short" stops the press before the bottle has turned,
-    # backs off the edge and hovers, marks, and recovers: presses again and places.
+    # backs off the edge and hovers, marks, and recovers: presses again and places;
+    # "nearly" stops the press 17-35 deg short of upright on the edge, marks, and
+    # recovers: presses on until upright and places.
     mistake: str | None = None
 
     @classmethod

@@ -72,6 +72,8 @@ log = logging.getLogger(__name__)
 ORDER = ("pick", "press", "place")
 ATTEMPTS = 3  # a takeover's tries at the task (a set-down and a fresh pick are two)
 LYING_IN_HAND_DEG = 20.0  # a held bottle within this of lying is pressed; else set down
+NEARLY_TILT = (17.0, 35.0)  # "nearly" stops the press this far from upright (drawn)
+UPRIGHT_TILT = 8.0  # pressing on ends when the eyes see the bottle this near upright
 
 
 class ScriptedOperator:
@@ -256,10 +258,13 @@ class ScriptedOperator:
                 return Outcome.FAILURE
             turned = PressFeel()
             short = int(self.rng.integers(0, 4)) if style.mistake == "short" else -1
+            nearly = float(self.rng.uniform(*NEARLY_TILT)) if style.mistake == "nearly" else -1.0
             for i in range(80):  # press: lower and lean in until the bottle has turned
                 if i >= 4 and turned.update(self.feel.delta()):
                     break
                 if (style.mistake == "shallow" and i == 3) or i == short:
+                    break
+                if i >= 4 and self._bottle(self.truth()).tilt_deg <= nearly:
                     break
                 if style.mistake == "drop" and i == 6:
                     yield from self._move(hand, hand.pos, 0.0, 0.4, trigger=0.0)
@@ -271,6 +276,11 @@ class ScriptedOperator:
             yield from self._hold(hand, 0.3)
             if style.mistake == "short":
                 return (yield from self._back_off_edge(hand, edge))
+            if style.mistake == "nearly":  # stopped a few degrees short, and hesitates
+                yield from self._hold(hand, float(self.rng.uniform(0.0, 0.6)))
+                log.info("nearly: stopped the press at %.0f deg from upright",
+                         self._bottle(self.truth()).tilt_deg)  # fmt: skip
+                return Outcome.FAILURE
             after = self.truth()
             tilt, held = self._bottle(after).tilt_deg, self._held(after)
             if (tilt > 20.0 or not held) and style.mistake != "shallow":  # shallow places it
@@ -477,10 +487,16 @@ class ScriptedOperator:
         whole task fails at Pick"); the recovery lifts off and picks. "short": a press
         that stops before the bottle has turned and hovers off the edge, where the
         policies' presses end (docs/RESULTS.md, "Teaching the way out of the pick's
-        contact"); the recovery looks and takes the task up from there."""
+        contact"); the recovery looks and takes the task up from there. "nearly": a
+        press that stops 17-35 deg short of upright, still on the edge, where most of the
+        policies' failed presses end (docs/RESULTS.md, "Both policies trained on the
+        short presses"); the recovery presses on until the bottle is upright."""
         if style.mistake == "deep":
             self.drive(self.plan_too_deep(hand, style), hand, style)
             recovery = self.lift_off_and_pick(hand, style)
+        elif style.mistake == "nearly":
+            self.drive(self.plan(hand, style), hand, style)
+            recovery = self.press_on(hand, dataclasses.replace(style, mistake=None))
         else:
             self.drive(self.plan(hand, style), hand, style)
             recovery = self.recover(hand, dataclasses.replace(style, mistake=None))
@@ -505,6 +521,29 @@ class ScriptedOperator:
         log.info("deep: %.0f mm under the grasp, pushing %.0f N", 1000 * depth,
                  self.feel.excess())  # fmt: skip
         return Outcome.FAILURE
+
+    def press_on(self, hand: Hand, style: Style) -> Generator:
+        """After a press that stopped short on the edge: go on lowering and leaning in
+        from where the hand is until the eyes see the bottle upright, then place it. A
+        bottle no longer in the hand is taken up from what is there."""
+        truth = self.truth()
+        if not self._held(truth):
+            return (yield from self.recover(hand, style))
+        edge = truth.scene.table_edge_x if truth.scene is not None else TABLE_EDGE_X
+        px, z = float(hand.pos[0]), float(hand.pos[2])
+        for _ in range(40):  # the press's own steps: 4 mm down, 1 mm in
+            if self._bottle(self.truth()).tilt_deg <= UPRIGHT_TILT:
+                break
+            z -= 0.004
+            px = min(px + 0.001, edge - 0.014)
+            yield from self._move(hand, [px, 0.0, z], 0.0, 0.08)
+        yield from self._hold(hand, 0.3)
+        after = self.truth()
+        tilt = self._bottle(after).tilt_deg
+        if tilt > 20.0 or not self._held(after):
+            log.info("pressing on failed: tilt %.0f deg, held %s", tilt, self._held(after))
+            return Outcome.FAILURE
+        return (yield from self.plan(hand, style, "place"))
 
     def lift_off_and_pick(self, hand: Hand, style: Style) -> Generator:
         """What a person who feels the table does: open, come up clear of it, then pick
