@@ -168,7 +168,7 @@ def collect(
         typer.Option(
             help="Failed demonstrations on purpose: miss, drop or shallow. Recoveries to "
             "learn from (convert with --from-mark): deep comes down into the table, short "
-            "stops a press before the bottle has turned, nearly stops it 17-35 deg short of "
+            "stops a press before the bottle has turned, nearly stops it 25-45 deg short of "
             "upright; each marks that moment and "
             "recovers from it."
         ),

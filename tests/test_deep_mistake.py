@@ -5,7 +5,7 @@ operator's mark, and the recovery from that contact (lift off, pick, press, plac
 `recorder convert --from-mark` keeps only what follows the mark, so the dataset starts
 in the contact and teaches the way out of it. `--mistake short`: a press that stops
 before the bottle has turned and backs off, the mark, and the recovery (press again,
-place). `--mistake nearly`: a press that stops 17-35 deg short of upright on the edge,
+place). `--mistake nearly`: a press that stops 25-45 deg short of upright on the edge,
 the mark, and the recovery (press on, place). Real stack (lockstep sim, cameras), real
 conversion."""
 

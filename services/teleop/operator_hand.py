@@ -130,7 +130,7 @@ class Style:
     # and picks (only what follows the mark is learnt, HG-DAgger style: `recorder
     # convert --from-mark`); "short" stops the press before the bottle has turned,
     # backs off the edge and hovers, marks, and recovers: presses again and places;
-    # "nearly" stops the press 17-35 deg short of upright on the edge, marks, and
+    # "nearly" stops the press 25-45 deg short of upright on the edge, marks, and
     # recovers: presses on until upright and places.
     mistake: str | None = None
 

@@ -72,7 +72,8 @@ log = logging.getLogger(__name__)
 ORDER = ("pick", "press", "place")
 ATTEMPTS = 3  # a takeover's tries at the task (a set-down and a fresh pick are two)
 LYING_IN_HAND_DEG = 20.0  # a held bottle within this of lying is pressed; else set down
-NEARLY_TILT = (17.0, 35.0)  # "nearly" stops the press this far from upright (drawn)
+NEARLY_TILT = (25.0, 45.0)  # "nearly" stops the press this far from upright (drawn;
+# the bottle turns on some 10 deg as the hand settles)
 UPRIGHT_TILT = 8.0  # pressing on ends when the eyes see the bottle this near upright
 
 
@@ -488,7 +489,7 @@ class ScriptedOperator:
         that stops before the bottle has turned and hovers off the edge, where the
         policies' presses end (docs/RESULTS.md, "Teaching the way out of the pick's
         contact"); the recovery looks and takes the task up from there. "nearly": a
-        press that stops 17-35 deg short of upright, still on the edge, where most of the
+        press that stops 25-45 deg short of upright, still on the edge, where most of the
         policies' failed presses end (docs/RESULTS.md, "Both policies trained on the
         short presses"); the recovery presses on until the bottle is upright."""
         if style.mistake == "deep":
