@@ -45,9 +45,9 @@ def edge_row(path: Path) -> EdgeRow:
     picked = [t for t in doc["trials"] if t["stages"]["pick"] is not None]
     dx = np.array([1000.0 * draw(t["seed"], split).table_dx for t in picked])
     ok = np.array([t["stages"]["press"] is not None for t in picked])
-    band = np.clip(np.searchsorted(BANDS_MM, dx, side="right") - 1, 0, len(BANDS_MM) - 2)
-    pressed = [int(ok[band == b].sum()) for b in range(len(BANDS_MM) - 1)]
-    counts = [int((band == b).sum()) for b in range(len(BANDS_MM) - 1)]
+    band = np.clip(np.searchsorted(BANDS_MM, dx, side="right") - 1, 0, len(BANDS) - 1)
+    pressed = [int(ok[band == b].sum()) for b in range(len(BANDS))]
+    counts = [int((band == b).sum()) for b in range(len(BANDS))]
     both = ok.any() and (~ok).any()
     p = float(mannwhitneyu(dx[ok], dx[~ok]).pvalue) if both else float("nan")
     return EdgeRow(path.name.removesuffix(".json"), pressed, counts,

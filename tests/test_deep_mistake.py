@@ -61,16 +61,22 @@ def _tilt(ep, k: int) -> float:
     return ep.truth.values[k].pose().tilt_deg
 
 
-@pytest.mark.slow
-def test_a_short_press_is_marked_and_the_recovery_presses_again(tmp_path):
-    res = collect(1, "trained", tmp_path / "ep", seed=1004, mistake="short")
+def _marked_recovery(tmp_path, mistake: str):
+    """One successful episode of `mistake` (seed 1004), marked once and ending with the
+    bottle placed; the episode, its mark and the bottle's tilt at the mark."""
+    res = collect(1, "trained", tmp_path / "ep", seed=1004, mistake=mistake)
     assert res[0].outcome == "success", res
     ep = load_episode(Path(res[0].file))
     assert len(ep.marks) == 1
     mark = ep.marks[0]
-    at_mark = int(ep.truth.zoh(np.array([mark]))[0])
-    assert 70.0 < _tilt(ep, at_mark) < 89.0, "not a press that turned the bottle a little"
     assert _tilt(ep, len(ep.truth.values) - 1) < PLACE_TILT, "the recovery did not place it"
+    return ep, mark, _tilt(ep, int(ep.truth.zoh(np.array([mark]))[0]))
+
+
+@pytest.mark.slow
+def test_a_short_press_is_marked_and_the_recovery_presses_again(tmp_path):
+    ep, mark, tilt_at_mark = _marked_recovery(tmp_path, "short")
+    assert 70.0 < tilt_at_mark < 89.0, "not a press that turned the bottle a little"
 
     def excess(k):  # the wrist's load over what it felt at the mark, lifting a held bottle
         return np.linalg.norm(np.asarray(ep.wrench.values[k].force) - ref)
@@ -87,13 +93,8 @@ def test_a_short_press_is_marked_and_the_recovery_presses_again(tmp_path):
 
 @pytest.mark.slow
 def test_a_nearly_finished_press_is_marked_and_the_recovery_presses_on(tmp_path):
-    res = collect(1, "trained", tmp_path / "ep", seed=1004, mistake="nearly")
-    assert res[0].outcome == "success", res
-    ep = load_episode(Path(res[0].file))
-    assert len(ep.marks) == 1
-    mark = ep.marks[0]
-    assert 15.0 < _tilt(ep, int(ep.truth.zoh(np.array([mark]))[0])) < 37.0, "not stopped short"
-    assert _tilt(ep, len(ep.truth.values) - 1) < PLACE_TILT, "the recovery did not place it"
+    ep, _mark, tilt_at_mark = _marked_recovery(tmp_path, "nearly")
+    assert 15.0 < tilt_at_mark < 37.0, "not stopped short"
 
     # pressing on: the tool goes on down from the mark, and the bottle comes upright in
     # the hand before the tool first rises (a set-down would lift it off the edge first)

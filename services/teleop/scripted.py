@@ -75,6 +75,7 @@ LYING_IN_HAND_DEG = 20.0  # a held bottle within this of lying is pressed; else 
 NEARLY_TILT = (25.0, 45.0)  # "nearly" stops the press this far from upright (drawn;
 # the bottle turns on some 10 deg as the hand settles)
 UPRIGHT_TILT = 8.0  # pressing on ends when the eyes see the bottle this near upright
+PRESSED_TILT = 20.0  # after a press, a held bottle further than this from upright failed it
 
 
 class ScriptedOperator:
@@ -242,7 +243,7 @@ class ScriptedOperator:
         if start_at == "press":
             # The edge as the eyes place it: alignment against a visible edge is easy;
             # the table's height is what the eyes cannot judge to a centimetre.
-            edge = truth.scene.table_edge_x if truth.scene is not None else TABLE_EDGE_X
+            edge = _table_edge(truth)
             px = edge - 0.035
             yield from self._move(hand, [px, 0.0, TABLE_Z + 0.20], 0.0, 1.2 * sp)
             z = TABLE_Z + kind.radius + 0.045  # clear of the table wherever it really is
@@ -265,15 +266,13 @@ class ScriptedOperator:
                     break
                 if (style.mistake == "shallow" and i == 3) or i == short:
                     break
-                if i >= 4 and self._bottle(self.truth()).tilt_deg <= nearly:
+                if nearly > 0 and i >= 4 and self._bottle(self.truth()).tilt_deg <= nearly:
                     break
                 if style.mistake == "drop" and i == 6:
                     yield from self._move(hand, hand.pos, 0.0, 0.4, trigger=0.0)
                     yield from self._hold(hand, 0.5)
                     return Outcome.FAILURE
-                z -= 0.004
-                px = min(px + 0.001, edge - 0.014)  # lean in: short bottles stick
-                yield from self._move(hand, [px, 0.0, z], 0.0, 0.08)
+                px, z = yield from self._press_step(hand, px, z, edge)
             yield from self._hold(hand, 0.3)
             if style.mistake == "short":
                 return (yield from self._back_off_edge(hand, edge))
@@ -284,7 +283,8 @@ class ScriptedOperator:
                 return Outcome.FAILURE
             after = self.truth()
             tilt, held = self._bottle(after).tilt_deg, self._held(after)
-            if (tilt > 20.0 or not held) and style.mistake != "shallow":  # shallow places it
+            # (a shallow press goes on to place the tilted bottle: that is its mistake)
+            if (tilt > PRESSED_TILT or not held) and style.mistake != "shallow":
                 log.info("press failed: tilt %.0f deg after it, held %s", tilt, held)
                 return Outcome.FAILURE
             if stop_at == "place":
@@ -495,12 +495,10 @@ class ScriptedOperator:
         if style.mistake == "deep":
             self.drive(self.plan_too_deep(hand, style), hand, style)
             recovery = self.lift_off_and_pick(hand, style)
-        elif style.mistake == "nearly":
-            self.drive(self.plan(hand, style), hand, style)
-            recovery = self.press_on(hand, dataclasses.replace(style, mistake=None))
         else:
             self.drive(self.plan(hand, style), hand, style)
-            recovery = self.recover(hand, dataclasses.replace(style, mistake=None))
+            plain = dataclasses.replace(style, mistake=None)
+            recovery = (self.press_on if style.mistake == "nearly" else self.recover)(hand, plain)
         self._press_button(hand, "menu")
         outcome = self.drive(recovery, hand, style)
         hand.engage = False
@@ -530,21 +528,27 @@ class ScriptedOperator:
         truth = self.truth()
         if not self._held(truth):
             return (yield from self.recover(hand, style))
-        edge = truth.scene.table_edge_x if truth.scene is not None else TABLE_EDGE_X
+        edge = _table_edge(truth)
         px, z = float(hand.pos[0]), float(hand.pos[2])
-        for _ in range(40):  # the press's own steps: 4 mm down, 1 mm in
+        for _ in range(40):
             if self._bottle(self.truth()).tilt_deg <= UPRIGHT_TILT:
                 break
-            z -= 0.004
-            px = min(px + 0.001, edge - 0.014)
-            yield from self._move(hand, [px, 0.0, z], 0.0, 0.08)
+            px, z = yield from self._press_step(hand, px, z, edge)
         yield from self._hold(hand, 0.3)
         after = self.truth()
         tilt = self._bottle(after).tilt_deg
-        if tilt > 20.0 or not self._held(after):
+        if tilt > PRESSED_TILT or not self._held(after):
             log.info("pressing on failed: tilt %.0f deg, held %s", tilt, self._held(after))
             return Outcome.FAILURE
         return (yield from self.plan(hand, style, "place"))
+
+    def _press_step(self, hand: Hand, px: float, z: float, edge: float):
+        """One step of a press: 4 mm down and 1 mm in toward the edge (lean in: short
+        bottles stick), in 0.08 s; returns the new (px, z)."""
+        z -= 0.004
+        px = min(px + 0.001, edge - 0.014)
+        yield from self._move(hand, [px, 0.0, z], 0.0, 0.08)
+        return px, z
 
     def lift_off_and_pick(self, hand: Hand, style: Style) -> Generator:
         """What a person who feels the table does: open, come up clear of it, then pick
@@ -699,6 +703,11 @@ def takeover_stage(truth: SimTruth, handback: bool = False) -> str:
              np.round(bottle.position, 3).tolist(), tilt,
              "in the hand" if held else "not held")  # fmt: skip
     return start
+
+
+def _table_edge(truth: SimTruth) -> float:
+    """The table's front edge as the eyes place it (the scene's, or the nominal one)."""
+    return truth.scene.table_edge_x if truth.scene is not None else TABLE_EDGE_X
 
 
 def in_hand_stage(tilt_deg: float) -> str:
