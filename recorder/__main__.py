@@ -187,6 +187,14 @@ def collect(
             "the rest (unfinished files move to OUT/unfinished)."
         ),
     ] = False,
+    edge_error: Annotated[
+        float,
+        typer.Option(
+            help="mm: the operator's eyes place the table's edge up to this far off (drawn "
+            "per episode), and the press finds the rest by feel: its depth then varies "
+            "with where the hand meets the edge. 0: the true edge."
+        ),
+    ] = 0.0,
 ) -> None:
     """Run N scripted episodes against the simulated robot with the recorder on."""
     from recorder.collect import collect as do_collect
@@ -196,6 +204,8 @@ def collect(
         raise typer.BadParameter("--split must be trained or untrained")
     if variation not in ("store", "none"):
         raise typer.BadParameter("--variation must be store or none")
+    if not 0.0 <= edge_error <= 30.0:
+        raise typer.BadParameter("--edge-error must be 0-30 mm")
     setup_logging("warning")
     stop_on_sigterm()  # a kill stops the stack it started too
     try:
@@ -210,6 +220,7 @@ def collect(
             mistake=mistake,
             variation=variation,
             resume=resume,
+            edge_error_mm=edge_error,
         )
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None

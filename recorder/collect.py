@@ -85,6 +85,7 @@ def collect(
     mistake: str | None = None,
     variation: str = "store",
     resume: bool = False,
+    edge_error_mm: float = 0.0,
 ) -> list[EpisodeResult]:
     from services.teleop.operator_hand import MISTAKES, Style
     from services.teleop.scripted import ScriptedOperator
@@ -150,6 +151,9 @@ def collect(
                     style = Style.draw(op.rng)
                     if mistake is not None:
                         style = dataclasses.replace(style, mistake=mistake)
+                    if edge_error_mm > 0:  # drawn after the style: other draws unchanged
+                        error = float(op.rng.uniform(-edge_error_mm, edge_error_mm)) / 1000
+                        style = dataclasses.replace(style, edge_error=error)
                     outcome = op.episode(style).value
                 except (TimeoutError, RuntimeError) as err:
                     outcome = f"error: {err}"

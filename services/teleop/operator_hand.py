@@ -133,6 +133,10 @@ class Style:
     # "nearly" stops the press 25-45 deg short of upright on the edge, marks, and
     # recovers: presses on until upright and places.
     mistake: str | None = None
+    # m: where the eyes place the table's front edge, off the true one (+: further out).
+    # The press is placed from it; its depth and end are found by feel, so they vary
+    # with the error (`recorder collect --edge-error`).
+    edge_error: float = 0.0
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> Style:

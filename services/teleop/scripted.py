@@ -241,9 +241,10 @@ class ScriptedOperator:
                 if start_at != "press":
                     log.info("picked, but not lying in the hand: setting it down")
         if start_at == "press":
-            # The edge as the eyes place it: alignment against a visible edge is easy;
-            # the table's height is what the eyes cannot judge to a centimetre.
-            edge = _table_edge(truth)
+            # The edge as the eyes place it (to `style.edge_error`): alignment against a
+            # visible edge is easy; the table's height is what the eyes cannot judge to a
+            # centimetre. How far down the press goes is felt, not seen.
+            edge = _table_edge(truth) + style.edge_error
             px = edge - 0.035
             yield from self._move(hand, [px, 0.0, TABLE_Z + 0.20], 0.0, 1.2 * sp)
             z = TABLE_Z + kind.radius + 0.045  # clear of the table wherever it really is
@@ -528,7 +529,7 @@ class ScriptedOperator:
         truth = self.truth()
         if not self._held(truth):
             return (yield from self.recover(hand, style))
-        edge = _table_edge(truth)
+        edge = _table_edge(truth) + style.edge_error
         px, z = float(hand.pos[0]), float(hand.pos[2])
         for _ in range(40):
             if self._bottle(self.truth()).tilt_deg <= UPRIGHT_TILT:
