@@ -3,10 +3,11 @@ the press finds by feel what they got wrong.
 
 The policies' presses fail where the edge is further out than nominal (docs/RESULTS.md,
 "where the press fails: the table's edge"): pressed from too far back, the bottle needs
-a deeper press to turn. Demonstrations pressed from the true edge all go about as deep,
-so a policy can copy one depth. These show the same press from where the eyes put the
-edge, lowered to the table and pressed until the wrist feels the turn, so its depth
-follows the error. Real lockstep stack, no cameras (they do not change the physics)."""
+a deeper press to turn. Demonstrations pressed from the true edge all meet it at one
+place (within 1 mm), so none shows a press placed wrong and finished by feel. These show
+the same press from where the eyes put the edge, lowered to the table and pressed until
+the wrist feels the turn, so its depth follows the error. Real lockstep stack, no
+cameras (they do not change the physics)."""
 
 from __future__ import annotations
 
