@@ -22,6 +22,7 @@ from recorder.align import load_episode
 from recorder.collect import collect
 from recorder.mcap_io import read_metadata
 from services.robot_model import RobotModel, ToolIK
+from sim_robot.judge import contact_force
 
 SEED = 1005  # its eyes' draw within +-12 mm: the edge seen 10 mm nearer than it is
 
@@ -36,9 +37,7 @@ def _press(path: Path) -> tuple[float, float]:
     tool = [ik.tool_pose(np.array(ep.commands.values[i].position))[0] for i in idx]
     clear = 0  # ticks the bottle has been off the table (lifted in the hand)
     for k, truth in enumerate(ep.truth.values):
-        on_table = any({c.a, c.b} == {"bottle_0", "table"} and c.normal_force > 0
-                       for c in truth.contacts)  # fmt: skip
-        if not on_table:
+        if contact_force(truth, "bottle_0", "table") <= 0:
             clear += 1
         elif clear > 25:
             return 1000 * (tool[k][0] - edge), min(float(t[2]) for t in tool)

@@ -244,7 +244,7 @@ class ScriptedOperator:
             # The edge as the eyes place it (to `style.edge_error`): alignment against a
             # visible edge is easy; the table's height is what the eyes cannot judge to a
             # centimetre. How far down the press goes is felt, not seen.
-            edge = _table_edge(truth) + style.edge_error
+            edge = _seen_edge(truth, style)
             px = edge - 0.035
             yield from self._move(hand, [px, 0.0, TABLE_Z + 0.20], 0.0, 1.2 * sp)
             z = TABLE_Z + kind.radius + 0.045  # clear of the table wherever it really is
@@ -529,7 +529,7 @@ class ScriptedOperator:
         truth = self.truth()
         if not self._held(truth):
             return (yield from self.recover(hand, style))
-        edge = _table_edge(truth) + style.edge_error
+        edge = _seen_edge(truth, style)
         px, z = float(hand.pos[0]), float(hand.pos[2])
         for _ in range(40):
             if self._bottle(self.truth()).tilt_deg <= UPRIGHT_TILT:
@@ -706,9 +706,11 @@ def takeover_stage(truth: SimTruth, handback: bool = False) -> str:
     return start
 
 
-def _table_edge(truth: SimTruth) -> float:
-    """The table's front edge as the eyes place it (the scene's, or the nominal one)."""
-    return truth.scene.table_edge_x if truth.scene is not None else TABLE_EDGE_X
+def _seen_edge(truth: SimTruth, style: Style) -> float:
+    """The table's front edge as the eyes place it: the scene's (or the nominal one),
+    off by the style's `edge_error`."""
+    true = truth.scene.table_edge_x if truth.scene is not None else TABLE_EDGE_X
+    return true + style.edge_error
 
 
 def in_hand_stage(tilt_deg: float) -> str:
