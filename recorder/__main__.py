@@ -195,6 +195,13 @@ def collect(
             "with where the hand meets the edge. 0: the true edge."
         ),
     ] = 0.0,
+    press_from: Annotated[
+        float,
+        typer.Option(
+            help="mm before the (seen) table edge where the press meets the table. The "
+            "demonstrator stands the bottle from about 20-40 mm; 35 is every earlier dataset's."
+        ),
+    ] = 35.0,
 ) -> None:
     """Run N scripted episodes against the simulated robot with the recorder on."""
     from recorder.collect import collect as do_collect
@@ -206,6 +213,8 @@ def collect(
         raise typer.BadParameter("--variation must be store or none")
     if not 0.0 <= edge_error <= 30.0:
         raise typer.BadParameter("--edge-error must be 0-30 mm")
+    if not 15.0 <= press_from <= 50.0:
+        raise typer.BadParameter("--press-from must be 15-50 mm")
     setup_logging("warning")
     stop_on_sigterm()  # a kill stops the stack it started too
     try:
@@ -221,6 +230,7 @@ def collect(
             variation=variation,
             resume=resume,
             edge_error_mm=edge_error,
+            press_from_mm=press_from,
         )
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None

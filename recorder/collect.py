@@ -86,6 +86,7 @@ def collect(
     variation: str = "store",
     resume: bool = False,
     edge_error_mm: float = 0.0,
+    press_from_mm: float = 35.0,
 ) -> list[EpisodeResult]:
     from services.teleop.operator_hand import MISTAKES, Style
     from services.teleop.scripted import ScriptedOperator
@@ -154,6 +155,7 @@ def collect(
                     if edge_error_mm > 0:  # drawn after the style: other draws unchanged
                         error = float(op.rng.uniform(-edge_error_mm, edge_error_mm)) / 1000
                         style = dataclasses.replace(style, edge_error=error)
+                    style = dataclasses.replace(style, press_setback=press_from_mm / 1000)
                     outcome = op.episode(style).value
                 except (TimeoutError, RuntimeError) as err:
                     outcome = f"error: {err}"

@@ -1,13 +1,14 @@
-"""`recorder collect --edge-error`: the operator's eyes misplace the table's edge, and
-the press finds by feel what they got wrong.
+"""`recorder collect --edge-error` and `--press-from`: the operator's eyes misplace the
+table's edge, and the press finds by feel what they got wrong.
 
 The policies' presses fail where the edge is further out than nominal (docs/RESULTS.md,
 "where the press fails: the table's edge"): pressed from too far back, the bottle needs
 a deeper press to turn. Demonstrations pressed from the true edge all meet it at one
 place (within 1 mm), so none shows a press placed wrong and finished by feel. These show
 the same press from where the eyes put the edge, lowered to the table and pressed until
-the wrist feels the turn, so its depth follows the error. Real lockstep stack, no
-cameras (they do not change the physics)."""
+the wrist feels the turn, so its depth follows the error. `--press-from` sets where,
+before the seen edge, the press meets the table. Real lockstep stack, no cameras (they
+do not change the physics)."""
 
 from __future__ import annotations
 
@@ -58,11 +59,21 @@ def test_a_misplaced_edge_moves_the_press_and_the_feel_takes_it_deeper(tmp_path)
     assert low_off < low_true - 0.005, "pressed from further back, it went no deeper"
 
 
-def test_collect_refuses_an_edge_error_beyond_the_table(tmp_path):
+@pytest.mark.slow
+def test_press_from_places_the_press_nearer_the_edge_and_still_stands_it(tmp_path):
+    """`--press-from 27`: the middle of the 20-40 mm window the demonstrator's press
+    works from (docs/RESULTS.md), where every earlier dataset pressed from 35 mm."""
+    near = collect(1, "trained", tmp_path, seed=SEED, cameras=False, press_from_mm=27)
+    assert near[0].outcome == "success", near
+    x, _ = _press(Path(near[0].file))
+    assert -29.0 < x < -25.0, f"the press met the table {-x:.1f} mm before the edge, not 27"
+
+
+@pytest.mark.parametrize(("option", "value"), [("--edge-error", "40"), ("--press-from", "60")])
+def test_collect_refuses_a_press_beyond_the_table(tmp_path, option, value):
     proc = subprocess.run(
-        [sys.executable, "-m", "recorder", "collect", "--edge-error", "40", "--out",
-         str(tmp_path)],  # fmt: skip
+        [sys.executable, "-m", "recorder", "collect", option, value, "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
-    assert proc.returncode == 2 and "--edge-error" in proc.stderr, proc.stderr[-2000:]
+    assert proc.returncode == 2 and option in proc.stderr, proc.stderr[-2000:]
     assert not list(tmp_path.glob("*.mcap"))

@@ -137,6 +137,10 @@ class Style:
     # The press is placed from it; its depth and end are found by feel, so they vary
     # with the error (`recorder collect --edge-error`).
     edge_error: float = 0.0
+    # m: how far before the seen edge the press meets the table. The demonstrator stands
+    # the bottle from about 20-40 mm (docs/RESULTS.md, issue 17); 35 mm is every earlier
+    # dataset's (`recorder collect --press-from`).
+    press_setback: float = 0.035
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> Style:

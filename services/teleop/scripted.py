@@ -245,7 +245,7 @@ class ScriptedOperator:
             # visible edge is easy; the table's height is what the eyes cannot judge to a
             # centimetre. How far down the press goes is felt, not seen.
             edge = _seen_edge(truth, style)
-            px = edge - 0.035
+            px = edge - style.press_setback
             yield from self._move(hand, [px, 0.0, TABLE_Z + 0.20], 0.0, 1.2 * sp)
             z = TABLE_Z + kind.radius + 0.045  # clear of the table wherever it really is
             yield from self._move(hand, [px, 0.0, z], 0.0, 1.0 * sp)
@@ -276,7 +276,7 @@ class ScriptedOperator:
                 px, z = yield from self._press_step(hand, px, z, edge)
             yield from self._hold(hand, 0.3)
             if style.mistake == "short":
-                return (yield from self._back_off_edge(hand, edge))
+                return (yield from self._back_off_edge(hand, edge - style.press_setback))
             if style.mistake == "nearly":  # stopped a few degrees short, and hesitates
                 yield from self._hold(hand, float(self.rng.uniform(0.0, 0.6)))
                 log.info("nearly: stopped the press at %.0f deg from upright",
@@ -318,10 +318,11 @@ class ScriptedOperator:
             return (yield from self._leave_standing(hand, up, 0.0, sp, "place"))
         return Outcome.FAILURE
 
-    def _back_off_edge(self, hand: Hand, edge: float):
-        """After a press that stopped short: up and back off the edge, then hover there
-        as a policy that has lost its way does (heights and wait drawn per episode)."""
-        off = [min(hand.pos[0], edge - 0.035) - float(self.rng.uniform(0.0, 0.03)),
+    def _back_off_edge(self, hand: Hand, press_x: float):
+        """After a press that stopped short: up and back off the edge (behind where the
+        press began), then hover there as a policy that has lost its way does (heights
+        and wait drawn per episode)."""
+        off = [min(hand.pos[0], press_x) - float(self.rng.uniform(0.0, 0.03)),
                hand.pos[1], hand.pos[2] + float(self.rng.uniform(0.02, 0.06))]  # fmt: skip
         yield from self._move(hand, off, hand.yaw, 0.6)
         yield from self._hold(hand, float(self.rng.uniform(0.3, 1.0)))
