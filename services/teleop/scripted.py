@@ -245,7 +245,8 @@ class ScriptedOperator:
             # visible edge is easy; the table's height is what the eyes cannot judge to a
             # centimetre. How far down the press goes is felt, not seen.
             edge = _seen_edge(truth, style)
-            px = edge - style.press_setback
+            start = edge - style.press_setback  # where the press meets the table
+            px = start
             yield from self._move(hand, [px, 0.0, TABLE_Z + 0.20], 0.0, 1.2 * sp)
             z = TABLE_Z + kind.radius + 0.045  # clear of the table wherever it really is
             yield from self._move(hand, [px, 0.0, z], 0.0, 1.0 * sp)
@@ -276,7 +277,7 @@ class ScriptedOperator:
                 px, z = yield from self._press_step(hand, px, z, edge)
             yield from self._hold(hand, 0.3)
             if style.mistake == "short":
-                return (yield from self._back_off_edge(hand, edge - style.press_setback))
+                return (yield from self._back_off_edge(hand, start))
             if style.mistake == "nearly":  # stopped a few degrees short, and hesitates
                 yield from self._hold(hand, float(self.rng.uniform(0.0, 0.6)))
                 log.info("nearly: stopped the press at %.0f deg from upright",
